@@ -1,0 +1,70 @@
+"""Per-step error against the prediction horizon, one panel per noise strength (log scale).
+
+From run_ltv_with_param_noise.py's results, mean over noise seeds (diverged episodes left out and
+marked), one line per noise setting:
+
+- ``per_step_error``: the paper's definition, ``e_t = ||u_t - psi_t^T(x_t, true data)_{v_t}||``,
+  the online input minus the clairvoyant optimal input from the same state, averaged over t;
+- ``per_step_error_published``: the published proxy, ``|u_t - u*_t|`` along OPT's own trajectory,
+  averaged over t and input entries.
+
+    python plot_per_step_error.py
+    python plot_per_step_error.py --param_noise_dir=/tmp/x --figure_dir=/tmp/fig
+
+Writes figures/per_step_error.png and per_step_error_published.png (and .pdf).
+"""
+
+import math
+
+import matplotlib.pyplot as plt
+
+import experiment
+import plotting
+
+# -----------------------------------------------------------------------------------------------
+PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
+FIGURE_DIR = "figures"  # output folder for the figures
+DEFINITIONS = ("per_step_error", "per_step_error_published")  # which per-step error columns to plot
+PANEL_COLUMNS = 4  # panels per row
+# -----------------------------------------------------------------------------------------------
+
+TITLES = {"per_step_error": "per-step error, paper definition: ||u_t - u^OPT_t(x_t)||",
+          "per_step_error_published": "per-step error, published proxy: mean |u_t - u*_t| along OPT's path"}
+
+
+def validate(s):
+    experiment.check_choices("DEFINITIONS", s["DEFINITIONS"], tuple(TITLES))
+    experiment.check_numbers("PANEL_COLUMNS", s["PANEL_COLUMNS"], 1, integer=True)
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    columns = ("noise_type", "noise_strength", "horizon", "seed", "diverged") + s["DEFINITIONS"]
+    table = experiment.read_table(f"{s['PARAM_NOISE_DIR']}/results.csv", columns, "run_ltv_with_param_noise.py")
+    eps = sorted(table["noise_strength"].unique())
+    n_cols = min(s["PANEL_COLUMNS"], len(eps))
+    n_rows = math.ceil(len(eps) / n_cols)
+    for definition in s["DEFINITIONS"]:
+        fig, axes = plt.subplots(n_rows, n_cols, figsize=(4 * n_cols, 3.2 * n_rows), sharex=True,
+                                 squeeze=False, constrained_layout=True)
+        for ax, e in zip(axes.flat, eps):
+            for noise_type, rows in table[table["noise_strength"] == e].groupby("noise_type"):
+                stats = plotting.seed_stats(rows, "horizon", definition)
+                line = plotting.log_curve(ax, stats.index, stats["mean"], label=noise_type)
+                diverged = stats[stats["n_diverged"] > 0]
+                if len(diverged):
+                    ax.plot(diverged.index, diverged["mean"], "x", color=line.get_color(), markersize=8,
+                            label=f"{noise_type}: some seeds diverged (mean of the others)")
+            ax.set_title(f"eps = {e}", fontsize=10)
+            ax.set_xlabel("prediction horizon k")
+            ax.set_ylabel(definition)
+            ax.grid(True, which="major", alpha=0.3)
+            ax.legend(fontsize=7)
+        for ax in axes.flat[len(eps):]:
+            ax.set_visible(False)
+        fig.suptitle(f"{TITLES[definition]} (mean over noise seeds)")
+        plotting.save(fig, s["FIGURE_DIR"], definition)
+
+
+if __name__ == "__main__":
+    main()

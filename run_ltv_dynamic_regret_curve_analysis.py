@@ -1,0 +1,92 @@
+"""Regret of online MPC against episode length T, for horizons that are a fixed share of T.
+
+The regret-curve study of the paper (SPEC.md): for every T, a system of T steps (the disturbance
+draw is prefix-consistent, so shorter episodes see the first rows of a longer one's), OPT, and
+online MPC with ``k = int(ratio * T)`` for every noise setting and strength. Sublinear regret
+means regret / T -> 0.
+
+    python run_ltv_dynamic_regret_curve_analysis.py
+    python run_ltv_dynamic_regret_curve_analysis.py --episode_lengths=20,40 --noise_strengths=0,0.1 --out_dir=/tmp/curve
+
+Writes into OUT_DIR: results.csv (one row per episode), trajectories.npz (x [rows, Tmax+1, 2],
+u [rows, Tmax, 2] in row order, NaN past each episode's T), settings.json.
+"""
+
+import numpy as np
+from tqdm import tqdm
+
+import experiment
+import ltv_system
+import mpc
+
+# -----------------------------------------------------------------------------------------------
+NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
+NOISE_STRENGTHS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.5, 1.0)  # eps: errors are eps * U(-1, 1)
+HORIZON_RATIOS = (0.1, 0.5, 1.0)  # horizon k = int(ratio * T), ratio in (0, 1]
+EPISODE_LENGTHS = tuple(range(20, 201, 20))  # T, steps
+NOISE_SEEDS = (200,)  # noise seeds, one generator per episode (the paper used one)
+SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
+BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+OUT_DIR = "data/regret_curve"  # output folder
+# -----------------------------------------------------------------------------------------------
+
+
+def validate(s):
+    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ltv_system.NOISE_TYPES)
+    experiment.check_numbers("NOISE_STRENGTHS", s["NOISE_STRENGTHS"], 0.0)
+    experiment.check_numbers("EPISODE_LENGTHS", s["EPISODE_LENGTHS"], 1, integer=True)
+    experiment.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
+    for ratio in s["HORIZON_RATIOS"]:
+        T = min(s["EPISODE_LENGTHS"])
+        if int(ratio * T) < 1:
+            raise experiment.ConfigError(f"HORIZON_RATIOS: {ratio} gives horizon int({ratio} * {T}) = 0 "
+                                         f"for T = {T}; the horizon must be >= 1")
+    experiment.check_numbers("NOISE_SEEDS", s["NOISE_SEEDS"], 0, integer=True)
+    experiment.check_numbers("SYSTEM_SEED", s["SYSTEM_SEED"], 0, integer=True)
+    experiment.check_choices("VARIANT", s["VARIANT"], ltv_system.VARIANTS)
+    experiment.check_choices("BACKEND", s["BACKEND"], mpc.BACKENDS)
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    lengths, ratios = s["EPISODE_LENGTHS"], s["HORIZON_RATIOS"]
+    per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"]) * len(ratios)
+    bar = tqdm(total=per_T * sum(lengths), desc="cvxpy solves", unit="solve", disable=s["BACKEND"] != "cvxpy")
+    T_max = max(lengths)
+    tables, xs, us = [], [], []
+    for T in lengths:
+        system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
+        opt = mpc.solve_opt(system)
+        for ratio in ratios:
+            k = int(ratio * T)  # as published
+            predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
+                                                       s["NOISE_SEEDS"])
+            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
+            table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
+                                          noise_strength=s["NOISE_STRENGTHS"], seed=s["NOISE_SEEDS"])
+            for position, (name, value) in enumerate([("horizon_ratio", ratio), ("episode_length", T),
+                                                      ("horizon", k)]):
+                table.insert(2 + position, name, value)
+            tables.append(table)
+            xs.append(_pad(rollout.x.reshape(-1, T + 1, 2), T_max + 1))
+            us.append(_pad(rollout.u.reshape(-1, T, 2), T_max))
+    bar.close()
+    table = experiment.concat_rows(tables, system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"], backend=s["BACKEND"])
+    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
+    experiment.write_arrays(f"{s['OUT_DIR']}/trajectories.npz", x=np.concatenate(xs), u=np.concatenate(us))
+    finished = experiment.now()
+    experiment.write_settings(s["OUT_DIR"], __file__, s, started, finished)
+    print(experiment.summary(table, finished - started, s["OUT_DIR"]))
+
+
+def _pad(a, length):
+    """Pad the time axis (axis 1) of ``a`` with NaN to ``length``."""
+    out = np.full((a.shape[0], length) + a.shape[2:], np.nan)
+    out[:, : a.shape[1]] = a
+    return out
+
+
+if __name__ == "__main__":
+    main()

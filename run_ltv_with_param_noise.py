@@ -1,0 +1,75 @@
+"""Regret and per-step error of online MPC over prediction-error strength and horizon (T = 100).
+
+The grid of the paper (SPEC.md): noise setting x strength x horizon x noise seed, every episode
+on the same system (system seed 100). The gains of every episode sharing a horizon come from one
+batched Riccati sweep, so the default 800-episode grid takes about a second.
+
+    python run_ltv_with_param_noise.py
+    python run_ltv_with_param_noise.py --noise_types=disturbance --noise_strengths=0.1 --horizons=50 --seeds=200 --backend=cvxpy --out_dir=/tmp/x
+
+Writes into OUT_DIR: results.csv (one row per episode), trajectories.npz (x [rows, T+1, 2],
+u [rows, T, 2] in row order, and OPT's x_opt, u_opt), settings.json.
+"""
+
+import numpy as np
+from tqdm import tqdm
+
+import experiment
+import ltv_system
+import mpc
+
+# -----------------------------------------------------------------------------------------------
+NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
+NOISE_STRENGTHS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # eps: errors are eps * U(-1, 1)
+HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k <= EPISODE_LENGTH)
+SEEDS = (200, 201, 202, 203, 204)  # noise seeds, one generator per episode
+EPISODE_LENGTH = 100  # T, steps
+SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
+BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+OUT_DIR = "data/param_noise"  # output folder
+# -----------------------------------------------------------------------------------------------
+
+
+def validate(s):
+    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ltv_system.NOISE_TYPES)
+    experiment.check_numbers("NOISE_STRENGTHS", s["NOISE_STRENGTHS"], 0.0)
+    experiment.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 1, integer=True)
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    experiment.check_numbers("SEEDS", s["SEEDS"], 0, integer=True)
+    experiment.check_numbers("SYSTEM_SEED", s["SYSTEM_SEED"], 0, integer=True)
+    experiment.check_choices("VARIANT", s["VARIANT"], ltv_system.VARIANTS)
+    experiment.check_choices("BACKEND", s["BACKEND"], mpc.BACKENDS)
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+    opt = mpc.solve_opt(system)
+    n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
+    bar = tqdm(total=n_episodes * len(s["HORIZONS"]) * system.T, desc="cvxpy solves", unit="solve",
+               disable=s["BACKEND"] != "cvxpy")
+    tables, xs, us = [], [], []
+    for k in s["HORIZONS"]:
+        predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
+        rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
+        metrics = mpc.evaluate(system, opt, rollout)
+        tables.append(experiment.grid_table(
+            metrics, noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"]))
+        tables[-1].insert(2, "horizon", k)
+        xs.append(rollout.x.reshape(-1, system.T + 1, 2))
+        us.append(rollout.u.reshape(-1, system.T, 2))
+    bar.close()
+    table = experiment.concat_rows(tables, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
+                                   variant=s["VARIANT"], backend=s["BACKEND"])
+    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
+    experiment.write_arrays(f"{s['OUT_DIR']}/trajectories.npz", x=np.concatenate(xs), u=np.concatenate(us),
+                            x_opt=opt.x, u_opt=opt.u)
+    finished = experiment.now()
+    experiment.write_settings(s["OUT_DIR"], __file__, s, started, finished)
+    print(experiment.summary(table, finished - started, s["OUT_DIR"]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""Command-line overrides, settings files and atomic writes."""
+
+import math
+
+import pandas as pd
+import pytest
+
+import experiment
+
+DEFAULTS = {"NOISE_TYPES": ("disturbance", "full"), "NOISE_STRENGTHS": (0.0, 0.1), "HORIZONS": (10, 20),
+            "EPISODE_LENGTH": 100, "BACKEND": "riccati", "OUT_DIR": "data/x", "U_MAX": 0.5, "FRESH": False}
+
+
+def test_overrides_follow_the_documented_rules(capsys):
+    s = experiment.parse_overrides(DEFAULTS, [
+        "--noise-types=disturbance", "--Noise_Strengths=0.1,0.2", "--horizons=50", "--EPISODE_LENGTH=20",
+        "--backend=cvxpy", "--out_dir=/tmp/a,b", "--u_max=1", "--fresh=True"])
+    assert s == {"NOISE_TYPES": ("disturbance",), "NOISE_STRENGTHS": (0.1, 0.2), "HORIZONS": (50,),
+                 "EPISODE_LENGTH": 20, "BACKEND": "cvxpy", "OUT_DIR": "/tmp/a,b", "U_MAX": 1.0, "FRESH": True}
+    assert isinstance(s["U_MAX"], float)
+    assert "override: NOISE_STRENGTHS = (0.1, 0.2)" in capsys.readouterr().out
+    s = experiment.parse_overrides(DEFAULTS, ["--noise_types=disturbance,full", "--horizons=(5, 6)", "--u_max=inf"])
+    assert s["NOISE_TYPES"] == ("disturbance", "full") and s["HORIZONS"] == (5, 6) and math.isinf(s["U_MAX"])
+    assert experiment.parse_overrides(DEFAULTS, []) == DEFAULTS
+
+
+@pytest.mark.parametrize("arg, match", [
+    ("--horizon=10", "--horizon: unknown setting"),
+    ("--episode_length=1.5", "--episode_length: expected int, got '1.5'"),
+    ("--episode_length=True", "--episode_length: expected int"),
+    ("--horizons=10,abc", "--horizons: expected int, got 'abc'"),
+    ("--noise_strengths=low", "--noise_strengths: expected float, got 'low'"),
+    ("--fresh=1", "--fresh: expected bool"),
+    ("horizons=10", "arguments must look like --name=value"),
+])
+def test_bad_overrides_name_the_setting(arg, match):
+    with pytest.raises(experiment.ConfigError, match=match):
+        experiment.parse_overrides(DEFAULTS, [arg])
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: experiment.check_numbers("HORIZONS", (0, 10), 1, 100, integer=True), r"HORIZONS: 0 is outside .*\[1, 100\]"),
+    (lambda: experiment.check_numbers("HORIZONS", (10, 10), 1, integer=True), "HORIZONS has duplicated values"),
+    (lambda: experiment.check_numbers("HORIZONS", (), 1), "HORIZONS must not be empty"),
+    (lambda: experiment.check_numbers("NOISE_STRENGTHS", (float("nan"),), 0.0), "NOISE_STRENGTHS: nan is outside"),
+    (lambda: experiment.check_numbers("NOISE_STRENGTHS", (-0.1,), 0.0), "NOISE_STRENGTHS: -0.1 is outside"),
+    (lambda: experiment.check_choices("BACKEND", "osqp", ("riccati", "cvxpy")), "BACKEND: 'osqp' is not one of"),
+])
+def test_checks_name_the_constant_and_the_range(call, match):
+    with pytest.raises(experiment.ConfigError, match=match):
+        call()
+
+
+def test_settings_round_trip(tmp_path):
+    started = experiment.now()
+    experiment.write_settings(tmp_path, "run_x.py", DEFAULTS, started, experiment.now())
+    record = experiment.read_settings(tmp_path)
+    assert record["settings"] == DEFAULTS and record["script"] == "run_x.py"
+    assert record["wall_time_s"] >= 0 and record["packages"]["numpy"]
+    assert {"git_commit", "git_dirty", "python", "started", "finished"} <= set(record)
+
+
+def test_writes_leave_only_the_final_files(tmp_path):
+    table = pd.DataFrame({"a": [1, 2], "b": ["x", "y"]})
+    experiment.write_table(table, tmp_path / "results.csv")
+    experiment.write_arrays(tmp_path / "arrays.npz", x=pd.Series([1.0]).to_numpy())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arrays.npz", "results.csv"]
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "results.csv"), table)
+
+
+def test_read_table_says_which_script_makes_the_data(tmp_path):
+    with pytest.raises(FileNotFoundError, match="run `python run_x.py` first"):
+        experiment.read_table(tmp_path / "results.csv", ["a"], "run_x.py")
+    pd.DataFrame({"a": [1]}).to_csv(tmp_path / "results.csv", index=False)
+    with pytest.raises(ValueError, match=r"lacks columns \['b'\]: rerun `python run_x.py`"):
+        experiment.read_table(tmp_path / "results.csv", ["a", "b"], "run_x.py")

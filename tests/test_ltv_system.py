@@ -1,0 +1,133 @@
+"""The system, its data layout and the published prediction-error draws (SPEC.md)."""
+
+import numpy as np
+import pytest
+
+import ltv_system as ls
+
+
+def test_data_at_step_zero_published_and_paper_text():
+    # SPEC.md "System" at s = 0: Q = diag(2, 1), R = diag(1, 1.1), xbar = (0, 1), A = I, B = diag(1, 1.1).
+    sys = ls.make_system(10)
+    np.testing.assert_allclose(sys.Q[0], np.diag([2.0, 1.0]))
+    np.testing.assert_allclose(sys.R[0], np.diag([1.0, 1.1]))
+    np.testing.assert_allclose(sys.xbar[0], [0.0, 1.0])
+    np.testing.assert_allclose(sys.A[0], np.eye(2))
+    np.testing.assert_allclose(sys.B[0], np.diag([1.0, 1.1]))
+    s = 0.5
+    np.testing.assert_allclose(sys.Q[5], np.diag([1 + np.exp(-s), 1 + 0.05 * s]))
+    np.testing.assert_allclose(sys.A[5], [[np.cos(s), np.sin(s)], [-np.sin(s), np.cos(s)]])
+    # The paper's text: R_t = diag(1, 1 + exp(-s)).
+    np.testing.assert_allclose(ls.make_system(10, variant="paper-text").R[0], np.diag([1.0, 2.0]))
+
+
+def test_shapes_are_time_leading():
+    sys = ls.make_system(7)
+    assert sys.Q.shape == sys.R.shape == sys.A.shape == sys.B.shape == (8, 2, 2)
+    assert sys.xbar.shape == (8, 2) and sys.w.shape == (7, 2) and sys.T == 7
+
+
+def test_disturbance_is_the_published_draw_and_prefix_consistent():
+    np.testing.assert_array_equal(ls.make_system(100, 100).w,
+                                  np.random.default_rng(100).normal(0.0, 0.2, size=(100, 2)))
+    np.testing.assert_array_equal(ls.make_system(40, 100).w, ls.make_system(200, 100).w[:40])
+
+
+def test_dynamics_published_is_forward_euler_paper_text_is_discrete():
+    x, u = np.array([0.3, -0.2]), np.array([0.5, 1.0])
+    for variant in ls.VARIANTS:
+        sys = ls.make_system(5, variant=variant)
+        A, B, w = sys.A[3], sys.B[3], sys.w[3]
+        expected = x + 0.1 * (A @ x + B @ u + w) if variant == "published" else A @ x + B @ u + w
+        np.testing.assert_allclose(ls.step(sys, 3, x, u), expected)
+
+
+def test_trajectory_cost_matches_a_plain_loop():
+    sys = ls.make_system(6)
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(7, 2)), rng.normal(size=(6, 2))
+    expected = sum((x[t] - sys.xbar[t]) @ sys.Q[t] @ (x[t] - sys.xbar[t]) + u[t] @ sys.R[t] @ u[t] for t in range(6))
+    expected += (x[6] - sys.xbar[6]) @ sys.Q[6] @ (x[6] - sys.xbar[6])
+    assert ls.trajectory_cost(sys, x, u) == pytest.approx(expected, rel=1e-13)
+
+
+def test_pack_unpack_round_trip_on_true_data():
+    sys = ls.make_system(30)
+    z = ls.packed_data(sys)
+    assert z.shape == (30, 20)
+    d = ls.unpack(z)
+    np.testing.assert_array_equal(d["Q"], sys.Q[:-1])
+    np.testing.assert_array_equal(d["R"], sys.R[:-1])
+    np.testing.assert_array_equal(d["A"], sys.A[:-1])
+    np.testing.assert_array_equal(d["B"], sys.B[:-1])
+    np.testing.assert_array_equal(d["w"], sys.w)
+    np.testing.assert_array_equal(d["Qf"], sys.Q[1:])
+    np.testing.assert_array_equal(d["xbarf"], sys.xbar[1:])
+    np.testing.assert_array_equal(ls.pack(**d), z)
+
+
+def _published_draws(noise_type, T, k, seed):
+    """Reference: the published loop, one uniform call per field, per predicted step, per solve."""
+    sizes = {"disturbance": [("w", 2)],
+             "full": [("Q", 2), ("R", 2), ("xbar", 2), ("A", 4), ("B", 2), ("w", 2), ("Qf", 2), ("xbarf", 2)]}
+    rng = np.random.default_rng(seed)
+    draws = {}
+    for t in range(T):
+        for j in range(min(t + k, T) - t):
+            for field, size in sizes[noise_type]:
+                draws[t, j, field] = rng.uniform(-1, 1, size)
+    return draws
+
+
+@pytest.mark.parametrize("noise_type", ["disturbance", "full"])
+def test_single_call_draw_equals_field_by_field_draws(noise_type):
+    T, k, seed = 12, 5, 203
+    errors = ls.prediction_errors(noise_type, T, k, seed)
+    columns = {"Q": [0, 1], "R": [2, 3], "xbar": [4, 5], "A": [6, 7, 8, 9], "B": [10, 13], "w": [14, 15],
+               "Qf": [16, 17], "xbarf": [18, 19]}
+    expected = np.zeros_like(errors)
+    for (t, j, field), values in _published_draws(noise_type, T, k, seed).items():
+        expected[t, j, columns[field]] = values
+    np.testing.assert_array_equal(errors, expected)
+
+
+def test_noise_none_draws_nothing():
+    np.testing.assert_array_equal(ls.prediction_errors("none", 10, 4, 200), 0.0)
+
+
+def test_predictions_add_scaled_errors_to_the_window_data_and_clip():
+    sys = ls.make_system(15)
+    eps = (0.0, 0.3, 5.0)
+    p = ls.noisy_predictions(sys, 6, ("disturbance", "full"), eps, (200, 201))
+    dense = p.dense()
+    assert p.batch_shape == (2, 3, 2) and dense.shape == (2, 3, 2, 15, 6, 20)
+    true = ls.packed_data(sys)
+    for i, noise_type in enumerate(("disturbance", "full")):
+        for s, seed in enumerate((200, 201)):
+            U = ls.prediction_errors(noise_type, 15, 6, seed)
+            for e, strength in enumerate(eps):
+                for t in range(15):
+                    for j in range(min(6, 15 - t)):
+                        expected = true[t + j] + strength * U[t, j]
+                        expected[[0, 1, 2, 3, 16, 17]] = np.maximum(expected[[0, 1, 2, 3, 16, 17]], 1e-6)
+                        np.testing.assert_allclose(dense[i, e, s, t, j], expected, rtol=0, atol=1e-15)
+                    assert np.all(np.isnan(dense[i, e, s, t, min(6, 15 - t):]))
+    assert np.nanmin(dense[1, 2][..., [0, 1, 2, 3, 16, 17]]) == 1e-6  # eps = 5 hits the clip
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: ls.make_system(0), "T must be >= 1"),
+    (lambda: ls.make_system(10, variant="paper"), "variant must be one of"),
+    (lambda: ls.make_system(10, system_seed=-1), "system_seed must be >= 0"),
+    (lambda: ls.prediction_errors("some", 10, 2, 0), "noise_type must be one of"),
+    (lambda: ls.prediction_errors("full", 10, 0, 0), r"k must be in \[1, 10\]"),
+    (lambda: ls.prediction_errors("full", 10, 11, 0), r"k must be in \[1, 10\]"),
+    (lambda: ls.noisy_predictions(ls.make_system(5), 2, ("full",), (-0.1,), (0,)), "noise_strength must be finite and >= 0"),
+    (lambda: ls.noisy_predictions(ls.make_system(5), 2, ("full",), (np.nan,), (0,)), "noise_strength must be finite"),
+    (lambda: ls.noisy_predictions(ls.make_system(5), 2, "full", (0.1,), (0,)), "noise_types must be a sequence"),
+    (lambda: ls.Predictions(base=np.full((5, 20), np.inf), k=2), "base must be finite"),
+    (lambda: ls.Predictions(base=np.zeros((5, 19)), k=2), r"base must have shape \[..., T, 20\]"),
+])
+def test_bad_input_raises_naming_the_parameter(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()

@@ -1,0 +1,136 @@
+"""Solvers, regret and errors: known answers of SPEC.md, fast path against slow path, properties."""
+
+import numpy as np
+import pytest
+
+import ltv_system as ls
+import mpc
+
+SPEC_REGRETS = {10: 35.7785, 20: 2.1869, 30: 0.2684, 40: 0.0401, 50: 0.003524, 60: 0.0004116,
+                70: 4.416e-05, 80: 4.074e-06, 90: 3.551e-07}  # SPEC.md "Checked values", T = 100
+
+
+@pytest.fixture(scope="module")
+def system():
+    return ls.make_system(100, 100)
+
+
+@pytest.fixture(scope="module")
+def opt(system):
+    return mpc.solve_opt(system)
+
+
+def _metrics(system, opt, predictions, backend="riccati"):
+    return mpc.evaluate(system, opt, mpc.run_mpc(system, predictions, backend))
+
+
+def test_opt_cost_is_the_published_value(opt):
+    assert opt.cost == pytest.approx(51.2205, abs=5e-5)  # SPEC.md
+
+
+@pytest.mark.parametrize("noise_type", ["none", "disturbance", "full"])
+def test_no_prediction_error_regrets_match_spec(system, opt, noise_type):
+    for k, expected in SPEC_REGRETS.items():
+        m = _metrics(system, opt, ls.noisy_predictions(system, k, (noise_type,), (0.0,), (200,)))
+        assert m["regret"].item() == pytest.approx(expected, rel=5e-4 if expected > 1e-3 else 1.5e-3)
+        assert m["regret"].item() == pytest.approx(m["regret_published"].item(), abs=1e-12)
+    m = _metrics(system, opt, ls.noisy_predictions(system, 100, (noise_type,), (0.0,), (200,)))
+    assert abs(m["regret"].item()) < 1e-9
+
+
+def test_spec_regrets_to_four_significant_digits(system, opt):
+    for k, expected in SPEC_REGRETS.items():
+        got = _metrics(system, opt, ls.noisy_predictions(system, k, ("none",), (0.0,), (200,)))["regret"].item()
+        assert f"{got:.4g}" == f"{expected:.4g}"
+
+
+def test_published_accounting_at_eps_01_k_50(system, opt):
+    m = _metrics(system, opt, ls.noisy_predictions(system, 50, ("disturbance",), (0.1,), range(200, 205)))
+    assert m["regret_published"].mean() == pytest.approx(0.0964, abs=5e-5)  # SPEC.md
+    assert m["regret_published"].std() == pytest.approx(0.0146, abs=5e-5)
+    assert m["regret"].mean() == pytest.approx(0.1082, abs=5e-5)
+
+
+def test_full_horizon_gains_equal_opt_gains(system, opt):
+    K, kff = mpc.window_gains(ls.Predictions(base=ls.packed_data(system), k=100), system.variant)
+    np.testing.assert_allclose(K, opt.K, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(kff, opt.kff, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("variant", ls.VARIANTS)
+def test_regret_is_nonnegative_and_zero_with_full_horizon_and_no_error(variant):
+    system = ls.make_system(40, 101, variant)
+    opt = mpc.solve_opt(system)
+    for k in (1, 4, 20, 40):
+        m = _metrics(system, opt, ls.noisy_predictions(system, k, ("disturbance", "full"), (0.0, 0.05, 0.5), (7, 8)))
+        finite = ~m["diverged"]
+        assert np.all(m["regret"][finite] >= -1e-9)
+    m = _metrics(system, opt, ls.noisy_predictions(system, 40, ("none",), (0.0,), (0,)))
+    assert abs(m["regret"].item()) < 1e-9 and m["per_step_error"].item() < 1e-9
+
+
+def test_per_step_errors_follow_their_definitions(system, opt):
+    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 10, ("full",), (0.05,), (200,)))
+    m = mpc.evaluate(system, opt, rollout)
+    x, u = rollout.x[0, 0, 0], rollout.u[0, 0, 0]
+    clairvoyant = np.array([-opt.K[t] @ x[t] - opt.kff[t] for t in range(100)])
+    assert m["per_step_error"].item() == pytest.approx(np.mean(np.linalg.norm(u - clairvoyant, axis=1)), rel=1e-12)
+    assert m["per_step_error_published"].item() == pytest.approx(np.mean(np.abs(u - opt.u)), rel=1e-12)
+
+
+def test_opt_equals_cvxpy_full_horizon_solution(system, opt):
+    x, u = mpc.cvxpy_window(ls.packed_data(system), np.zeros(2), system.variant)
+    np.testing.assert_allclose(u, opt.u, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(x, opt.x, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("T, k, noise_types, eps", [
+    (100, 10, ("disturbance", "full"), (0.1,)),  # grid episodes, short horizon
+    (20, 2, ("disturbance", "full"), (0.0, 0.05)),  # a T = 20 curve case, k = 0.1 T
+    (20, 10, ("disturbance", "full"), (0.1,)),  # k = 0.5 T
+    (40, 40, ("disturbance", "full"), (0.1,)),  # full horizon
+])
+def test_riccati_equals_cvxpy(T, k, noise_types, eps):
+    system = ls.make_system(T, 100)
+    predictions = ls.noisy_predictions(system, k, noise_types, eps, (200,))
+    fast = mpc.run_mpc(system, predictions, "riccati")
+    slow = mpc.run_mpc(system, predictions, "cvxpy")
+    assert np.abs(fast.u - slow.u).max() <= 1e-6
+    np.testing.assert_allclose(fast.terminal_published, slow.terminal_published, rtol=1e-6, atol=1e-9)
+
+
+def test_paper_text_variant_riccati_equals_cvxpy():
+    system = ls.make_system(20, 100, "paper-text")
+    predictions = ls.noisy_predictions(system, 5, ("full",), (0.1,), (200,))
+    assert np.abs(mpc.run_mpc(system, predictions).u - mpc.run_mpc(system, predictions, "cvxpy").u).max() <= 1e-6
+
+
+def test_divergence_is_flagged_not_raised(system, opt):
+    base = ls.packed_data(system).copy()
+    base[:, ls.A_FLAT] *= 1e3  # a wildly wrong model: the closed loop overflows to inf
+    m = _metrics(system, opt, ls.Predictions(base=np.stack([ls.packed_data(system), base]), k=10))
+    assert m["diverged"].tolist() == [False, True]
+    assert not np.isfinite(m["cost"][1])
+
+
+def test_large_cost_counts_as_diverged(system, opt):
+    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 10, ("none",), (0.0,), (0,)))
+    big = mpc.Rollout(x=rollout.x * 1e4, u=rollout.u, terminal_published=rollout.terminal_published)
+    assert mpc.evaluate(system, opt, big)["diverged"].item()
+
+
+def test_cvxpy_backend_records_divergence_as_nan_not_crash():
+    system = ls.make_system(8, 100)
+    opt = mpc.solve_opt(system)
+    base = ls.packed_data(system).copy()
+    base[:, ls.A_FLAT] *= 1e150
+    m = mpc.evaluate(system, opt, mpc.run_mpc(system, ls.Predictions(base=base, k=3), "cvxpy"))
+    assert m["diverged"].item()
+
+
+def test_bad_input_raises_naming_the_parameter(system):
+    predictions = ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
+    with pytest.raises(ValueError, match="backend must be one of"):
+        mpc.run_mpc(system, predictions, "osqp")
+    with pytest.raises(ValueError, match="predictions are for T=20 steps, the system has T=100"):
+        mpc.run_mpc(system, ls.noisy_predictions(ls.make_system(20), 5, ("none",), (0.0,), (0,)))

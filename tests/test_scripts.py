@@ -1,0 +1,128 @@
+"""Every run and plot script end to end on a tiny grid, as a user runs them (subprocesses)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID_COLUMNS = ["noise_type", "noise_strength", "horizon", "seed", "episode_length", "cost", "opt_cost", "regret",
+                "regret_published", "per_step_error", "per_step_error_published", "diverged"]
+CURVE_COLUMNS = ["noise_type", "noise_strength", "horizon_ratio", "episode_length", "horizon", "seed", "cost",
+                 "opt_cost", "regret", "regret_published", "diverged"]
+
+
+def run(script, *args, check=True):
+    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=ROOT, capture_output=True,
+                          text=True, check=check, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """The three sweeps on tiny grids."""
+    out = tmp_path_factory.mktemp("data")
+    run("run_ltv_ground_truth_parameters.py", "--system_seeds=100,101", "--episode_length=30", f"--out_dir={out}/offline")
+    run("run_ltv_with_param_noise.py", "--noise_strengths=0,0.1,1", "--horizons=3,30", "--seeds=200,201",
+        "--episode_length=30", f"--out_dir={out}/param_noise")
+    run("run_ltv_dynamic_regret_curve_analysis.py", "--episode_lengths=20,40", "--noise_strengths=0,0.1",
+        "--horizon_ratios=0.1,1.0", f"--out_dir={out}/regret_curve")
+    return out
+
+
+def test_reference_script_writes_opt_costs(data):
+    table = pd.read_csv(data / "offline/results.csv")
+    assert list(table.columns[:3]) == ["system_seed", "episode_length", "opt_cost"]
+    assert table["system_seed"].tolist() == [100, 101]
+    arrays = np.load(data / "offline/trajectories.npz", allow_pickle=False)
+    assert arrays["x"].shape == (2, 31, 2) and arrays["u"].shape == (2, 30, 2)
+    assert experiment.read_settings(data / "offline")["settings"]["SYSTEM_SEEDS"] == (100, 101)
+
+
+def test_grid_script_writes_one_row_per_episode(data):
+    table = pd.read_csv(data / "param_noise/results.csv")
+    assert set(GRID_COLUMNS) <= set(table.columns)
+    assert len(table) == 2 * 3 * 2 * 2
+    assert (table["regret"] >= -1e-9).all()
+    arrays = np.load(data / "param_noise/trajectories.npz", allow_pickle=False)
+    assert arrays["x"].shape == (len(table), 31, 2)
+    # Row order of the arrays is the table's: recompute one row's cost from its trajectory.
+    import ltv_system
+    row = 5
+    system = ltv_system.make_system(30, 100)
+    assert ltv_system.trajectory_cost(system, arrays["x"][row], arrays["u"][row]) == pytest.approx(table["cost"][row])
+
+
+def test_curve_script_writes_one_row_per_episode(data):
+    table = pd.read_csv(data / "regret_curve/results.csv")
+    assert set(CURVE_COLUMNS) <= set(table.columns)
+    assert len(table) == 2 * 2 * 2 * 2
+    assert sorted(table["horizon"].unique()) == [2, 4, 20, 40]  # int(ratio * T)
+    assert (table["regret"] >= -1e-9).all()
+
+
+def test_plot_scripts_render_every_figure(data, tmp_path):
+    run("plot_dynamic_regret.py", f"--param_noise_dir={data}/param_noise", f"--regret_curve_dir={data}/regret_curve",
+        f"--figure_dir={tmp_path}")
+    run("plot_per_step_error.py", f"--param_noise_dir={data}/param_noise", f"--figure_dir={tmp_path}")
+    names = {p.name for p in tmp_path.iterdir()}
+    for setting in ("disturbance", "full"):
+        for accounting in ("regret", "regret_published"):
+            for family in ("regret_heatmap", "regret_curve"):
+                assert {f"{family}_{setting}_{accounting}.png", f"{family}_{setting}_{accounting}.pdf"} <= names
+    assert {"per_step_error.png", "per_step_error_published.pdf"} <= names
+
+
+def test_plot_script_without_data_says_what_to_run(tmp_path):
+    result = run("plot_per_step_error.py", f"--param_noise_dir={tmp_path}/none", check=False)
+    assert result.returncode != 0 and "run `python run_ltv_with_param_noise.py` first" in result.stderr
+
+
+def test_cvxpy_backend_gives_the_same_table(tmp_path):
+    args = ["--noise_types=disturbance", "--noise_strengths=0.1", "--horizons=4", "--seeds=200",
+            "--episode_length=12"]
+    run("run_ltv_with_param_noise.py", *args, f"--out_dir={tmp_path}/fast")
+    slow = run("run_ltv_with_param_noise.py", *args, "--backend=cvxpy", f"--out_dir={tmp_path}/slow")
+    assert "cvxpy solves" in slow.stderr  # the progress bar
+    fast_table = pd.read_csv(tmp_path / "fast/results.csv")
+    slow_table = pd.read_csv(tmp_path / "slow/results.csv")
+    np.testing.assert_allclose(slow_table["cost"], fast_table["cost"], rtol=1e-7)
+
+
+@pytest.mark.parametrize("script, arg, constant", [
+    ("run_ltv_with_param_noise.py", "--noise_strengths=-0.1", "NOISE_STRENGTHS"),
+    ("run_ltv_with_param_noise.py", "--noise_strengths=nan", "NOISE_STRENGTHS"),
+    ("run_ltv_with_param_noise.py", "--horizons=0", "HORIZONS"),
+    ("run_ltv_with_param_noise.py", "--horizons=101", "HORIZONS"),
+    ("run_ltv_with_param_noise.py", "--horizons=10,10", "HORIZONS"),
+    ("run_ltv_with_param_noise.py", "--episode_length=0", "EPISODE_LENGTH"),
+    ("run_ltv_with_param_noise.py", "--noise_types=gaussian", "NOISE_TYPES"),
+    ("run_ltv_with_param_noise.py", "--backend=osqp", "BACKEND"),
+    ("run_ltv_with_param_noise.py", "--variant=text", "VARIANT"),
+    ("run_ltv_with_param_noise.py", "--seeds=", "SEEDS"),
+    ("run_ltv_with_param_noise.py", "--horizon=10", "horizon"),
+    ("run_ltv_dynamic_regret_curve_analysis.py", "--horizon_ratios=0.01", "HORIZON_RATIOS"),
+    ("run_ltv_dynamic_regret_curve_analysis.py", "--horizon_ratios=1.5", "HORIZON_RATIOS"),
+    ("run_ltv_dynamic_regret_curve_analysis.py", "--episode_lengths=0,20", "EPISODE_LENGTHS"),
+    ("run_ltv_dynamic_regret_curve_analysis.py", "--noise_seeds=-1", "NOISE_SEEDS"),
+    ("run_ltv_ground_truth_parameters.py", "--system_seeds=1.5", "SYSTEM_SEEDS"),
+    ("run_ltv_ground_truth_parameters.py", "--episode_length=-3", "EPISODE_LENGTH"),
+    ("plot_dynamic_regret.py", "--accountings=cost", "ACCOUNTINGS"),
+])
+def test_bad_settings_exit_with_a_message_and_write_nothing(tmp_path, script, arg, constant):
+    out = tmp_path / "out"
+    result = run(script, arg, f"--out_dir={out}" if script.startswith("run_") else f"--figure_dir={out}", check=False)
+    assert result.returncode == 2
+    assert constant.lower() in result.stderr.lower() and result.stderr.startswith("error:")
+    assert not out.exists()
+
+
+def test_importing_a_script_runs_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    import run_ltv_with_param_noise  # noqa: F401
+    import plot_dynamic_regret  # noqa: F401
+    assert list(tmp_path.iterdir()) == []
