@@ -1,0 +1,27 @@
+# `make figures` sets up .venv and regenerates every result and figure; `make test` runs the tests.
+PYTHON := .venv/bin/python
+
+.PHONY: figures data test benchmark clean
+
+.venv/installed: requirements.txt
+	python3 -m venv .venv
+	$(PYTHON) -m pip install --quiet -r requirements.txt
+	touch $@
+
+data: .venv/installed
+	$(PYTHON) run_ltv_ground_truth_parameters.py
+	$(PYTHON) run_ltv_with_param_noise.py
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py
+
+figures: data
+	$(PYTHON) plot_dynamic_regret.py
+	$(PYTHON) plot_per_step_error.py
+
+test: .venv/installed
+	$(PYTHON) -m pytest
+
+benchmark: .venv/installed
+	$(PYTHON) benchmark.py
+
+clean:
+	rm -rf data figures

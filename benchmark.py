@@ -1,0 +1,86 @@
+"""Speed of the batched Riccati backend against the CVXPY backend, measured in one run.
+
+1. The default 800-episode grid of run_ltv_with_param_noise.py, end to end (system, OPT, all
+   solves, metrics, results files), best wall time of REPEATS runs.
+2. CVXPY on a sample of the same episodes: one episode per horizon of the grid (noise settings
+   alternating, eps = 0.1, seed 200). Its time per episode at each horizon, times the number of
+   grid episodes with that horizon, estimates the CVXPY time of the whole grid. The sampled
+   episodes are also solved by the Riccati backend and their applied inputs compared.
+
+    python benchmark.py
+    python benchmark.py --cvxpy_horizons=10,50 --repeats=1
+
+Writes OUT_DIR/results.csv (one row per measurement) and settings.json; prints the summary.
+"""
+
+import tempfile
+import time
+
+import numpy as np
+import pandas as pd
+
+import experiment
+import ltv_system
+import mpc
+import run_ltv_with_param_noise as grid
+
+# -----------------------------------------------------------------------------------------------
+REPEATS = 3  # end-to-end runs of the Riccati grid; the best wall time is reported
+CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
+CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
+OUT_DIR = "data/benchmark"  # output folder
+# -----------------------------------------------------------------------------------------------
+
+
+def validate(s):
+    experiment.check_numbers("REPEATS", s["REPEATS"], 1, integer=True)
+    experiment.check_numbers("CVXPY_HORIZONS", s["CVXPY_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
+    experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    riccati = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(s["REPEATS"]):
+            t0 = time.perf_counter()
+            grid.main([f"--out_dir={tmp}"])
+            riccati.append(time.perf_counter() - t0)
+    n_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(grid.SEEDS)
+    system = ltv_system.make_system(grid.EPISODE_LENGTH, grid.SYSTEM_SEED, grid.VARIANT)
+    rows, max_du = [], 0.0
+    for i, k in enumerate(s["CVXPY_HORIZONS"]):
+        noise_type = grid.NOISE_TYPES[i % len(grid.NOISE_TYPES)]
+        predictions = ltv_system.noisy_predictions(system, k, (noise_type,), (s["CVXPY_NOISE_STRENGTH"],),
+                                                   (grid.SEEDS[0],))
+        t0 = time.perf_counter()
+        slow = mpc.run_mpc(system, predictions, "cvxpy")
+        seconds = time.perf_counter() - t0
+        max_du = max(max_du, float(np.abs(slow.u - mpc.run_mpc(system, predictions).u).max()))
+        rows.append({"measurement": f"cvxpy episode, k = {k}, {noise_type}", "horizon": k, "episodes": 1,
+                     "seconds": seconds})
+        print(f"cvxpy, k = {k:3d}: {seconds:.2f} s per episode")
+    sampled = pd.DataFrame(rows)
+    # Grid horizons without a sample take the time of the nearest sampled horizon.
+    per_episode = np.interp(grid.HORIZONS, sampled["horizon"], sampled["seconds"])
+    cvxpy_grid = float(per_episode.sum() * n_episodes)
+    best = min(riccati)
+    table = pd.concat([pd.DataFrame([
+        {"measurement": "riccati grid, end to end (best of repeats)", "episodes": n_episodes * len(grid.HORIZONS),
+         "seconds": best},
+        {"measurement": "cvxpy grid, estimated from the sample", "episodes": n_episodes * len(grid.HORIZONS),
+         "seconds": cvxpy_grid},
+        {"measurement": "speed-up (cvxpy / riccati)", "seconds": cvxpy_grid / best},
+        {"measurement": "max |u_riccati - u_cvxpy| on the sample", "seconds": max_du},
+    ]), sampled], ignore_index=True)
+    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
+    experiment.write_settings(s["OUT_DIR"], __file__, s, started, experiment.now())
+    print(f"riccati: default grid ({n_episodes * len(grid.HORIZONS)} episodes) in {best:.2f} s wall "
+          f"(best of {s['REPEATS']}: {', '.join(f'{r:.2f}' for r in riccati)} s)")
+    print(f"cvxpy:   the same grid estimated at {cvxpy_grid:.0f} s ({cvxpy_grid / 3600:.2f} h)")
+    print(f"speed-up {cvxpy_grid / best:.0f}x; max |u_riccati - u_cvxpy| = {max_du:.1e}")
+
+
+if __name__ == "__main__":
+    main()
