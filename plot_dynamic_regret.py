@@ -66,8 +66,11 @@ def plot_curves(table, accounting, figure_dir):
         stats = plotting.seed_stats(rows, ["noise_strength", "horizon_ratio", "episode_length"], accounting)
         eps = sorted(rows["noise_strength"].unique())
         ratios = sorted(rows["horizon_ratio"].unique())
-        fig, axes = plt.subplots(len(eps), len(ratios), figsize=(4.2 * len(ratios), 2.4 * len(eps)),
-                                 sharex=True, sharey="row", squeeze=False, constrained_layout=True)
+        height = 2.4 * len(eps) + 1.2
+        fig, axes = plt.subplots(len(eps), len(ratios), figsize=(4.2 * len(ratios), height),
+                                 sharex=True, sharey="row", squeeze=False)
+        fig.subplots_adjust(left=0.09, right=0.98, top=1 - 0.9 / height, bottom=1.1 / height,
+                            hspace=0.35, wspace=0.2)
         for i, e in enumerate(eps):
             for j, ratio in enumerate(ratios):
                 ax = axes[i, j]
@@ -77,7 +80,8 @@ def plot_curves(table, accounting, figure_dir):
                 ax.plot(T, T, linestyle="--", color="grey", label="y = T")
                 diverged = cell["n_diverged"].to_numpy() > 0
                 if diverged.any():
-                    ax.plot(T[diverged], np.full(diverged.sum(), T.max()), "x", color="red", label="diverged")
+                    ax.plot(T[diverged], T[diverged], "x", color="red", markersize=8,
+                            label="diverged episodes (marked on y = T)")
                 ax.set_title(f"eps = {e}, k = int({ratio} T)", fontsize=9)
                 ax.grid(True, which="major", alpha=0.3)
                 ax.tick_params(labelleft=True)
@@ -89,9 +93,11 @@ def plot_curves(table, accounting, figure_dir):
         for ax in axes.flat:
             for handle, label in zip(*ax.get_legend_handles_labels()):
                 handles.setdefault(label, handle)
-        fig.legend(handles.values(), handles.keys(), loc="outside lower center", ncol=len(handles))
+        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles),
+                   bbox_to_anchor=(0.5, 0.05 / height))
         fig.suptitle(f"{TITLES[accounting]} against T, prediction errors: {noise_type} "
-                     f"(mean over {int(stats['n_total'].max())} seed(s); y-axes shared along each row)")
+                     f"(mean over {int(stats['n_total'].max())} seed(s); y-axes shared along each row)",
+                     y=1 - 0.3 / height)
         plotting.save(fig, figure_dir, f"regret_curve_{noise_type}_{accounting}")
 
 

@@ -13,6 +13,7 @@ matplotlib.use("Agg")  # no screen: write files only
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 
 FLOOR = 1e-15  # magnitudes below this are drawn at it on log axes
 ROUND_OFF = 1e-9  # heatmap cells with |value| below this are zero to round-off (no log colour)
@@ -34,7 +35,7 @@ def save(fig, figure_dir, name):
     figure_dir = Path(figure_dir)
     figure_dir.mkdir(parents=True, exist_ok=True)
     for suffix in (".png", ".pdf"):
-        fig.savefig(figure_dir / f"{name}{suffix}", dpi=150, bbox_inches="tight")
+        fig.savefig(figure_dir / f"{name}{suffix}", dpi=150)
     plt.close(fig)
     print(f"wrote {figure_dir / name}.png and .pdf")
 
@@ -89,4 +90,8 @@ def log_curve(ax, x, y, label=None, **style):
                 label=f"<= 0: |value| shown (0 at {FLOOR:g})" if first else None)
         ax._nonpositive_labelled = True
     ax.set_yscale("log")
+    # Few major decades and no minor ticks: a shared row can span 18 decades, and matplotlib's
+    # default minor ticks there make a figure take tens of seconds to lay out.
+    ax.yaxis.set_major_locator(LogLocator(numticks=7))
+    ax.yaxis.set_minor_locator(NullLocator())
     return line
