@@ -146,6 +146,28 @@ def check_numbers(name, values, low, high=math.inf, integer=False):
     _check_unique(name, values)
 
 
+def check_shared(s):
+    """Checks of the constants that several run scripts share, for those that ``s`` has."""
+    import ltv_system
+    import mpc
+
+    checks = {
+        "NOISE_TYPES": lambda v: check_choices("NOISE_TYPES", v, ltv_system.NOISE_TYPES),
+        "NOISE_STRENGTHS": lambda v: check_numbers("NOISE_STRENGTHS", v, 0.0),
+        "SEEDS": lambda v: check_numbers("SEEDS", v, 0, integer=True),
+        "NOISE_SEEDS": lambda v: check_numbers("NOISE_SEEDS", v, 0, integer=True),
+        "SYSTEM_SEED": lambda v: check_numbers("SYSTEM_SEED", v, 0, integer=True),
+        "SYSTEM_SEEDS": lambda v: check_numbers("SYSTEM_SEEDS", v, 0, integer=True),
+        "EPISODE_LENGTH": lambda v: check_numbers("EPISODE_LENGTH", v, 1, integer=True),
+        "EPISODE_LENGTHS": lambda v: check_numbers("EPISODE_LENGTHS", v, 1, integer=True),
+        "VARIANT": lambda v: check_choices("VARIANT", v, ltv_system.VARIANTS),
+        "BACKEND": lambda v: check_choices("BACKEND", v, mpc.BACKENDS),
+    }
+    for name, check in checks.items():
+        if name in s:
+            check(s[name])
+
+
 def _check_unique(name, values):
     if len(set(values)) != len(values):
         raise ConfigError(f"{name} has duplicated values: {values}")

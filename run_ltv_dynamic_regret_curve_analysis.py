@@ -33,19 +33,13 @@ OUT_DIR = "data/regret_curve"  # output folder
 
 
 def validate(s):
-    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ltv_system.NOISE_TYPES)
-    experiment.check_numbers("NOISE_STRENGTHS", s["NOISE_STRENGTHS"], 0.0)
-    experiment.check_numbers("EPISODE_LENGTHS", s["EPISODE_LENGTHS"], 1, integer=True)
+    experiment.check_shared(s)
     experiment.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
+    T = min(s["EPISODE_LENGTHS"])
     for ratio in s["HORIZON_RATIOS"]:
-        T = min(s["EPISODE_LENGTHS"])
         if int(ratio * T) < 1:
             raise experiment.ConfigError(f"HORIZON_RATIOS: {ratio} gives horizon int({ratio} * {T}) = 0 "
                                          f"for T = {T}; the horizon must be >= 1")
-    experiment.check_numbers("NOISE_SEEDS", s["NOISE_SEEDS"], 0, integer=True)
-    experiment.check_numbers("SYSTEM_SEED", s["SYSTEM_SEED"], 0, integer=True)
-    experiment.check_choices("VARIANT", s["VARIANT"], ltv_system.VARIANTS)
-    experiment.check_choices("BACKEND", s["BACKEND"], mpc.BACKENDS)
 
 
 def main(argv=None):

@@ -26,9 +26,7 @@ OUT_DIR = "data/offline"  # output folder
 
 
 def validate(s):
-    experiment.check_numbers("SYSTEM_SEEDS", s["SYSTEM_SEEDS"], 0, integer=True)
-    experiment.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 1, integer=True)
-    experiment.check_choices("VARIANT", s["VARIANT"], ltv_system.VARIANTS)
+    experiment.check_shared(s)
 
 
 def main(argv=None):

@@ -32,14 +32,8 @@ OUT_DIR = "data/param_noise"  # output folder
 
 
 def validate(s):
-    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ltv_system.NOISE_TYPES)
-    experiment.check_numbers("NOISE_STRENGTHS", s["NOISE_STRENGTHS"], 0.0)
-    experiment.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 1, integer=True)
+    experiment.check_shared(s)
     experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
-    experiment.check_numbers("SEEDS", s["SEEDS"], 0, integer=True)
-    experiment.check_numbers("SYSTEM_SEED", s["SYSTEM_SEED"], 0, integer=True)
-    experiment.check_choices("VARIANT", s["VARIANT"], ltv_system.VARIANTS)
-    experiment.check_choices("BACKEND", s["BACKEND"], mpc.BACKENDS)
 
 
 def main(argv=None):
