@@ -12,6 +12,11 @@ collects them and applies overrides given as ``--name=value``:
 Files are written to a temporary name in the destination folder and renamed into place, so a
 reader never sees a partial file. Nothing here uses pickle: tables are CSV, settings JSON, arrays
 ``.npz`` read back with ``allow_pickle=False``.
+
+A sweep (:class:`Sweep`) records its finished work chunk by chunk in ``OUT_DIR/chunks/``. Killed
+at any moment, a rerun with the same settings recomputes only the missing chunks; the final files
+are always assembled from the chunk files, so a resumed run writes the same bytes as an
+uninterrupted one. A rerun with other settings into the same folder is refused unless ``FRESH``.
 """
 
 import ast
@@ -20,6 +25,8 @@ import json
 import math
 import os
 import platform
+import shutil
+import signal
 import subprocess
 import sys
 import uuid
@@ -196,7 +203,7 @@ def write_table(table, path):
 def write_arrays(path, **arrays):
     def write(tmp):
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
+            np.savez(f, **arrays)
     _atomic(path, write)
 
 
@@ -262,16 +269,154 @@ def grid_table(metrics, **axes):
     return pd.DataFrame(columns)
 
 
-def concat_rows(tables, **constant_columns):
-    """Concatenate tables of rows and add columns that are the same for every row."""
-    table = pd.concat(tables, ignore_index=True)
-    for name, value in constant_columns.items():
-        table[name] = value
-    return table
+def add_columns(table, **constant_columns):
+    """``table`` with columns that hold the same value in every row appended."""
+    return table.assign(**constant_columns)
 
 
-def summary(table, wall_time, out_dir):
+def summary(sweep, table, started):
     """The closing line of a sweep: episodes, divergences, wall time, where the results went."""
-    diverged = int(table["diverged"].sum())
+    if sweep.complete:
+        return (f"{sweep.out}/ already holds the complete results of these settings "
+                "(--fresh=True recomputes them)")
+    diverged = int(table["diverged"].sum()) if "diverged" in table else 0
     return (f"{len(table)} episodes, {diverged} diverged (flagged in results.csv), "
-            f"{wall_time.total_seconds():.2f} s wall -> {out_dir}/")
+            f"{(now() - started).total_seconds():.2f} s wall -> {sweep.out}/")
+
+
+# --- resumable sweeps --------------------------------------------------------------------------
+
+RESULT_FILES = ("results.csv", "trajectories.npz", "settings.json")
+UNFINGERPRINTED = ("OUT_DIR", "FRESH")  # settings that do not change what a sweep computes
+
+
+class Sweep:
+    """The chunked, resumable results of one run script in ``settings["OUT_DIR"]``.
+
+    ``keys`` names the chunks in their final order. Use as a context manager (SIGTERM then ends
+    the run like Ctrl-C, cleaning up the file being written)::
+
+        with Sweep(__file__, settings, keys) as sweep:
+            for key in sweep.pending():
+                sweep.save(key, table, x=..., u=...)
+            table = sweep.finish()
+
+    The folder then holds ``results.csv``, ``trajectories.npz`` (the chunks' arrays concatenated
+    along axis 0) and ``settings.json``; ``chunks/`` is gone. ``sweep.complete`` is True when the
+    folder already held the finished results of these settings (``pending()`` is then empty and
+    :meth:`finish` returns the existing table).
+    """
+
+    def __init__(self, script, settings, keys):
+        self.script, self.settings, self.keys = script, settings, list(keys)
+        self.out = Path(settings["OUT_DIR"])
+        self.chunks = self.out / "chunks"
+        self.fingerprint = _jsonable({k: v for k, v in settings.items() if k not in UNFINGERPRINTED})
+        self.started = now()
+        if settings.get("FRESH"):
+            self._remove_results()
+        self._remove_stale_temporaries()
+        self.complete = self._check_existing()
+        if not self.complete:
+            self._open()
+
+    def _remove_results(self):
+        for name in RESULT_FILES:
+            (self.out / name).unlink(missing_ok=True)
+        shutil.rmtree(self.chunks, ignore_errors=True)
+
+    def _remove_stale_temporaries(self):
+        for folder in (self.out, self.chunks):
+            if folder.is_dir():
+                for tmp in folder.glob(".*.tmp"):
+                    tmp.unlink(missing_ok=True)
+
+    def _check_existing(self):
+        """True if the finished results of these settings are there; refuse others' results."""
+        for record_path, what in ((self.out / "settings.json", "results"), (self.chunks / "sweep.json", "partial results")):
+            if record_path.is_file():
+                old = json.loads(record_path.read_text())
+                old = old.get("settings", old)
+                old = {k: v for k, v in old.items() if k not in UNFINGERPRINTED}
+                if old != self.fingerprint:
+                    changed = sorted(k for k in set(old) | set(self.fingerprint) if old.get(k) != self.fingerprint.get(k))
+                    raise ConfigError(
+                        f"OUT_DIR {self.out} holds {what} of other settings ({', '.join(changed)} differ); "
+                        "rerun with --fresh=True to replace them, or choose another --out_dir")
+                if what == "results" and not self.chunks.exists():
+                    return True
+        if self.out.is_dir() and not self.chunks.exists() and any(
+                (self.out / name).exists() for name in RESULT_FILES):
+            raise ConfigError(f"OUT_DIR {self.out} holds results without their settings.json; "
+                              "rerun with --fresh=True to replace them, or choose another --out_dir")
+        return False
+
+    def _open(self):
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        state = self.chunks / "sweep.json"
+        if not state.is_file():
+            _atomic(state, lambda tmp: Path(tmp).write_text(json.dumps(
+                {"settings": self.fingerprint, "started": self.started.isoformat()}, indent=2) + "\n"))
+        else:
+            self.started = datetime.datetime.fromisoformat(json.loads(state.read_text())["started"])
+            done = len(self.keys) - len(self.pending())
+            print(f"resuming: {done} of {len(self.keys)} chunks are already done in {self.chunks}/")
+
+    def __enter__(self):
+        def stop(signum, frame):
+            raise KeyboardInterrupt(f"signal {signum}")
+        self._previous = signal.signal(signal.SIGTERM, stop)
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        signal.signal(signal.SIGTERM, self._previous)
+        if kind is KeyboardInterrupt:
+            done = len(self.keys) - len(self.pending())
+            print(f"\ninterrupted: {done} of {len(self.keys)} chunks are saved in {self.chunks}/; "
+                  "rerun the same command to resume", file=sys.stderr)
+            raise SystemExit(130)
+        return False
+
+    def _paths(self, key):
+        return self.chunks / f"{key}.csv", self.chunks / f"{key}.npz"
+
+    def pending(self):
+        """The keys whose chunk is not on disk yet, in order."""
+        if self.complete:
+            return []
+        return [key for key in self.keys if not all(p.is_file() for p in self._paths(key))]
+
+    def save(self, key, table, **arrays):
+        """Record one finished chunk: its rows and its arrays (first axis = rows)."""
+        table_path, arrays_path = self._paths(key)
+        write_arrays(arrays_path, **arrays)
+        write_table(table, table_path)  # written last: a chunk counts once both files exist
+
+    def finish(self):
+        """Assemble the final files from the chunks, write the settings, remove the chunks."""
+        if self.complete:
+            return pd.read_csv(self.out / "results.csv")
+        missing = self.pending()
+        if missing:
+            raise RuntimeError(f"cannot finish {self.out}: chunks {missing} are missing")
+        table = pd.concat([pd.read_csv(self._paths(key)[0]) for key in self.keys], ignore_index=True)
+        write_table(table, self.out / "results.csv")
+        arrays = [np.load(self._paths(key)[1], allow_pickle=False) for key in self.keys]
+        write_arrays(self.out / "trajectories.npz",
+                     **{name: np.concatenate([a[name] for a in arrays]) for name in arrays[0].files})
+        write_settings(self.out, self.script, self.settings, self.started, now())
+        shutil.rmtree(self.chunks)
+        return table
+
+
+def open_sweep(script, settings, keys):
+    """A :class:`Sweep`, or exit with status 2 and a one-line message if OUT_DIR holds other results."""
+    try:
+        return Sweep(script, settings, keys)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _jsonable(settings):
+    return json.loads(json.dumps({k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}))

@@ -144,7 +144,14 @@ def step(system, t, x, u):
 
 
 def trajectory_cost(system, x, u):
-    """True cost of trajectories ``x [..., T+1, 2]``, ``u [..., T, 2]``; returns ``[...]``."""
+    """True cost of trajectories ``x [..., T+1, 2]``, ``u [..., T, 2]``; returns ``[...]``.
+
+    Non-finite states (a diverged closed loop) give a non-finite cost rather than an error.
+    """
+    T = system.T
+    if np.shape(x)[-2:] != (T + 1, 2) or np.shape(u)[-2:] != (T, 2):
+        raise ValueError(f"x must have shape [..., {T + 1}, 2] and u [..., {T}, 2], "
+                         f"got {np.shape(x)} and {np.shape(u)}")
     e = x - system.xbar
     stage = np.einsum("...ti,tij,...tj->...", e[..., :-1, :], system.Q[:-1], e[..., :-1, :])
     effort = np.einsum("...ti,tij,...tj->...", u, system.R[:-1], u)

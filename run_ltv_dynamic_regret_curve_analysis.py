@@ -9,7 +9,9 @@ means regret / T -> 0.
     python run_ltv_dynamic_regret_curve_analysis.py --episode_lengths=20,40 --noise_strengths=0,0.1 --out_dir=/tmp/curve
 
 Writes into OUT_DIR: results.csv (one row per episode), trajectories.npz (x [rows, Tmax+1, 2],
-u [rows, Tmax, 2] in row order, NaN past each episode's T), settings.json.
+u [rows, Tmax, 2] in row order, NaN past each episode's T), settings.json. While it runs,
+finished (T, ratio) chunks are kept in OUT_DIR/chunks/: an interrupted run resumes where it
+stopped when rerun with the same settings.
 """
 
 import numpy as np
@@ -29,6 +31,7 @@ SYSTEM_SEED = 100  # seed of the disturbance w of the true system
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
 OUT_DIR = "data/regret_curve"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
 
 
@@ -45,34 +48,33 @@ def validate(s):
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
-    lengths, ratios = s["EPISODE_LENGTHS"], s["HORIZON_RATIOS"]
-    per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"]) * len(ratios)
-    bar = tqdm(total=per_T * sum(lengths), desc="cvxpy solves", unit="solve", disable=s["BACKEND"] != "cvxpy")
-    T_max = max(lengths)
-    tables, xs, us = [], [], []
-    for T in lengths:
-        system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
-        opt = mpc.solve_opt(system)
-        for ratio in ratios:
+    lengths = s["EPISODE_LENGTHS"]
+    chunks = {f"T_{T:04d}_ratio_{ratio:g}": (T, ratio) for T in lengths for ratio in s["HORIZON_RATIOS"]}
+    with experiment.open_sweep(__file__, s, chunks) as sweep:
+        pending = sweep.pending()
+        per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"])
+        bar = tqdm(total=per_T * sum(chunks[key][0] for key in pending), desc="cvxpy solves", unit="solve",
+                   disable=s["BACKEND"] != "cvxpy")
+        for key in pending:
+            T, ratio = chunks[key]
+            system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
             k = int(ratio * T)  # as published
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
                                                        s["NOISE_SEEDS"])
             rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
-            table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
-                                          noise_strength=s["NOISE_STRENGTHS"], seed=s["NOISE_SEEDS"])
+            table = experiment.grid_table(mpc.evaluate(system, mpc.solve_opt(system), rollout),
+                                          noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
+                                          seed=s["NOISE_SEEDS"])
             for position, (name, value) in enumerate([("horizon_ratio", ratio), ("episode_length", T),
                                                       ("horizon", k)]):
                 table.insert(2 + position, name, value)
-            tables.append(table)
-            xs.append(_pad(rollout.x.reshape(-1, T + 1, 2), T_max + 1))
-            us.append(_pad(rollout.u.reshape(-1, T, 2), T_max))
-    bar.close()
-    table = experiment.concat_rows(tables, system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"], backend=s["BACKEND"])
-    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
-    experiment.write_arrays(f"{s['OUT_DIR']}/trajectories.npz", x=np.concatenate(xs), u=np.concatenate(us))
-    finished = experiment.now()
-    experiment.write_settings(s["OUT_DIR"], __file__, s, started, finished)
-    print(experiment.summary(table, finished - started, s["OUT_DIR"]))
+            table = experiment.add_columns(table, system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
+                                           backend=s["BACKEND"])
+            sweep.save(key, table, x=_pad(rollout.x.reshape(-1, T + 1, 2), max(lengths) + 1),
+                       u=_pad(rollout.u.reshape(-1, T, 2), max(lengths)))
+        bar.close()
+        table = sweep.finish()
+    print(experiment.summary(sweep, table, started))
 
 
 def _pad(a, length):

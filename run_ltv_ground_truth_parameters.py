@@ -7,10 +7,9 @@ The reference runs of the paper (SPEC.md): the offline optimum for system seeds 
     python run_ltv_ground_truth_parameters.py --system_seeds=100 --episode_length=20 --out_dir=/tmp/offline
 
 Writes into OUT_DIR: results.csv (one row per system seed), trajectories.npz (x [seeds, T+1, 2],
-u [seeds, T, 2], xbar [T+1, 2] and w [seeds, T, 2] in row order), settings.json.
+u [seeds, T, 2] and w [seeds, T, 2] in row order), settings.json.
 """
 
-import numpy as np
 import pandas as pd
 
 import experiment
@@ -22,6 +21,7 @@ SYSTEM_SEEDS = (100, 101, 102, 103, 104)  # seeds of the disturbance w of the tr
 EPISODE_LENGTH = 100  # T, steps
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 OUT_DIR = "data/offline"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
 
 
@@ -32,18 +32,17 @@ def validate(s):
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
-    systems = [ltv_system.make_system(s["EPISODE_LENGTH"], seed, s["VARIANT"]) for seed in s["SYSTEM_SEEDS"]]
-    opts = [mpc.solve_opt(system) for system in systems]
-    table = pd.DataFrame({"system_seed": s["SYSTEM_SEEDS"], "episode_length": s["EPISODE_LENGTH"],
-                          "opt_cost": [opt.cost for opt in opts], "variant": s["VARIANT"]})
-    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
-    experiment.write_arrays(f"{s['OUT_DIR']}/trajectories.npz", x=np.stack([o.x for o in opts]),
-                            u=np.stack([o.u for o in opts]), xbar=systems[0].xbar,
-                            w=np.stack([system.w for system in systems]))
-    finished = experiment.now()
-    experiment.write_settings(s["OUT_DIR"], __file__, s, started, finished)
+    chunks = {f"system_seed_{seed}": seed for seed in s["SYSTEM_SEEDS"]}
+    with experiment.open_sweep(__file__, s, chunks) as sweep:
+        for key in sweep.pending():
+            system = ltv_system.make_system(s["EPISODE_LENGTH"], chunks[key], s["VARIANT"])
+            opt = mpc.solve_opt(system)
+            table = pd.DataFrame({"system_seed": [chunks[key]], "episode_length": [system.T],
+                                  "opt_cost": [opt.cost], "variant": [s["VARIANT"]]})
+            sweep.save(key, table, x=opt.x[None], u=opt.u[None], w=system.w[None])
+        table = sweep.finish()
     print(table.to_string(index=False))
-    print(f"{len(table)} OPT runs, {(finished - started).total_seconds():.2f} s wall -> {s['OUT_DIR']}/")
+    print(experiment.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

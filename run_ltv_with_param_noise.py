@@ -8,7 +8,8 @@ batched Riccati sweep, so the default 800-episode grid takes about a second.
     python run_ltv_with_param_noise.py --noise_types=disturbance --noise_strengths=0.1 --horizons=50 --seeds=200 --backend=cvxpy --out_dir=/tmp/x
 
 Writes into OUT_DIR: results.csv (one row per episode), trajectories.npz (x [rows, T+1, 2],
-u [rows, T, 2] in row order, and OPT's x_opt, u_opt), settings.json.
+u [rows, T, 2] in row order), settings.json. While it runs, finished horizons are kept in
+OUT_DIR/chunks/: an interrupted run resumes where it stopped when rerun with the same settings.
 """
 
 import numpy as np
@@ -28,6 +29,7 @@ SYSTEM_SEED = 100  # seed of the disturbance w of the true system
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
 OUT_DIR = "data/param_noise"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
 
 
@@ -39,30 +41,27 @@ def validate(s):
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
-    system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
-    opt = mpc.solve_opt(system)
-    n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
-    bar = tqdm(total=n_episodes * len(s["HORIZONS"]) * system.T, desc="cvxpy solves", unit="solve",
-               disable=s["BACKEND"] != "cvxpy")
-    tables, xs, us = [], [], []
-    for k in s["HORIZONS"]:
-        predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
-        rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
-        metrics = mpc.evaluate(system, opt, rollout)
-        tables.append(experiment.grid_table(
-            metrics, noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"]))
-        tables[-1].insert(2, "horizon", k)
-        xs.append(rollout.x.reshape(-1, system.T + 1, 2))
-        us.append(rollout.u.reshape(-1, system.T, 2))
-    bar.close()
-    table = experiment.concat_rows(tables, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
-                                   variant=s["VARIANT"], backend=s["BACKEND"])
-    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
-    experiment.write_arrays(f"{s['OUT_DIR']}/trajectories.npz", x=np.concatenate(xs), u=np.concatenate(us),
-                            x_opt=opt.x, u_opt=opt.u)
-    finished = experiment.now()
-    experiment.write_settings(s["OUT_DIR"], __file__, s, started, finished)
-    print(experiment.summary(table, finished - started, s["OUT_DIR"]))
+    chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}  # one chunk per horizon
+    with experiment.open_sweep(__file__, s, chunks) as sweep:
+        pending = sweep.pending()
+        system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+        opt = mpc.solve_opt(system)
+        n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
+        bar = tqdm(total=n_episodes * len(pending) * system.T, desc="cvxpy solves", unit="solve",
+                   disable=s["BACKEND"] != "cvxpy")
+        for key in pending:
+            k = chunks[key]
+            predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
+            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
+            table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
+                                          noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
+            table.insert(2, "horizon", k)
+            table = experiment.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
+                                           variant=s["VARIANT"], backend=s["BACKEND"])
+            sweep.save(key, table, x=rollout.x.reshape(-1, system.T + 1, 2), u=rollout.u.reshape(-1, system.T, 2))
+        bar.close()
+        table = sweep.finish()
+    print(experiment.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

@@ -127,6 +127,8 @@ def test_predictions_add_scaled_errors_to_the_window_data_and_clip():
     (lambda: ls.noisy_predictions(ls.make_system(5), 2, "full", (0.1,), (0,)), "noise_types must be a sequence"),
     (lambda: ls.Predictions(base=np.full((5, 20), np.inf), k=2), "base must be finite"),
     (lambda: ls.Predictions(base=np.zeros((5, 19)), k=2), r"base must have shape \[..., T, 20\]"),
+    (lambda: ls.Predictions(base=np.zeros((5, 20)), k=2, errors=np.zeros((5, 3, 20))), "errors must have shape"),
+    (lambda: ls.trajectory_cost(ls.make_system(5), np.zeros((5, 2)), np.zeros((5, 2))), r"x must have shape \[..., 6, 2\]"),
 ])
 def test_bad_input_raises_naming_the_parameter(call, match):
     with pytest.raises(ValueError, match=match):

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -111,11 +112,17 @@ def test_cvxpy_backend_gives_the_same_table(tmp_path):
     ("run_ltv_dynamic_regret_curve_analysis.py", "--noise_seeds=-1", "NOISE_SEEDS"),
     ("run_ltv_ground_truth_parameters.py", "--system_seeds=1.5", "SYSTEM_SEEDS"),
     ("run_ltv_ground_truth_parameters.py", "--episode_length=-3", "EPISODE_LENGTH"),
+    ("run_ltv_ground_truth_parameters.py", "--fresh=yes", "fresh"),
     ("plot_dynamic_regret.py", "--accountings=cost", "ACCOUNTINGS"),
+    ("plot_per_step_error.py", "--definitions=mae", "DEFINITIONS"),
+    ("plot_per_step_error.py", "--panel_columns=0", "PANEL_COLUMNS"),
+    ("benchmark.py", "--cvxpy_horizons=0", "CVXPY_HORIZONS"),
+    ("benchmark.py", "--repeats=0", "REPEATS"),
 ])
 def test_bad_settings_exit_with_a_message_and_write_nothing(tmp_path, script, arg, constant):
     out = tmp_path / "out"
-    result = run(script, arg, f"--out_dir={out}" if script.startswith("run_") else f"--figure_dir={out}", check=False)
+    target = "--figure_dir" if script.startswith("plot_") else "--out_dir"
+    result = run(script, arg, f"{target}={out}", check=False)
     assert result.returncode == 2
     assert constant.lower() in result.stderr.lower() and result.stderr.startswith("error:")
     assert not out.exists()
@@ -126,3 +133,81 @@ def test_importing_a_script_runs_nothing(tmp_path, monkeypatch):
     import run_ltv_with_param_noise  # noqa: F401
     import plot_dynamic_regret  # noqa: F401
     assert list(tmp_path.iterdir()) == []
+
+
+# --- robustness: resuming, refusing, settings, no pickle ----------------------------------------
+
+SMALL_CVXPY = ["run_ltv_with_param_noise.py", "--backend=cvxpy", "--noise_types=disturbance,full",
+               "--noise_strengths=0.1", "--horizons=2,3,4,5,6,7,8", "--seeds=200", "--episode_length=15"]
+
+
+def _leftovers(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.name.endswith(".tmp") or p.name == "chunks")
+
+
+def _interrupted_run(out, stop):
+    """Start SMALL_CVXPY into ``out``, wait for its first chunk on disk, then ``stop`` it."""
+    process = subprocess.Popen([sys.executable, *[str(ROOT / SMALL_CVXPY[0])], *SMALL_CVXPY[1:], f"--out_dir={out}"],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((out / "chunks").glob("*.csv")):
+        assert process.poll() is None and time.monotonic() < deadline, "the sweep ended before its first chunk"
+        time.sleep(0.01)
+    stop(process)
+    _, stderr = process.communicate(timeout=60)
+    assert not (out / "results.csv").exists()  # it really was stopped mid-sweep
+    return process.returncode, stderr
+
+
+@pytest.mark.parametrize("stop, returncode", [(lambda p: p.kill(), -9), (lambda p: p.terminate(), 130)])
+def test_interrupted_sweep_resumes_to_the_uninterrupted_table(tmp_path, stop, returncode):
+    run(*SMALL_CVXPY, f"--out_dir={tmp_path}/reference")
+    code, stderr = _interrupted_run(tmp_path / "killed", stop)
+    assert code == returncode
+    if returncode == 130:
+        assert "interrupted:" in stderr and "rerun the same command to resume" in stderr
+    rerun = run(*SMALL_CVXPY, f"--out_dir={tmp_path}/killed")
+    assert "resuming:" in rerun.stdout
+    assert (tmp_path / "killed/results.csv").read_bytes() == (tmp_path / "reference/results.csv").read_bytes()
+    reference = np.load(tmp_path / "reference/trajectories.npz", allow_pickle=False)
+    resumed = np.load(tmp_path / "killed/trajectories.npz", allow_pickle=False)
+    np.testing.assert_array_equal(resumed["u"], reference["u"])
+    assert _leftovers(tmp_path / "killed") == []
+    assert sorted(p.name for p in (tmp_path / "killed").iterdir()) == ["results.csv", "settings.json", "trajectories.npz"]
+
+
+def test_rerun_with_other_settings_is_refused_unless_fresh(tmp_path):
+    args = ["run_ltv_with_param_noise.py", "--noise_strengths=0.1", "--horizons=3", "--episode_length=10",
+            f"--out_dir={tmp_path}"]
+    run(*args, "--seeds=200")
+    before = (tmp_path / "results.csv").read_bytes()
+    again = run(*args, "--seeds=200")
+    assert "already holds the complete results" in again.stdout
+    refused = run(*args, "--seeds=201", check=False)
+    assert refused.returncode == 2 and "SEEDS differ" in refused.stderr and "--fresh=True" in refused.stderr
+    assert (tmp_path / "results.csv").read_bytes() == before
+    run(*args, "--seeds=201", "--fresh=True")
+    assert pd.read_csv(tmp_path / "results.csv")["seed"].unique().tolist() == [201]
+
+
+@pytest.mark.parametrize("script, args", [
+    ("run_ltv_ground_truth_parameters.py", ["--system_seeds=100,103", "--episode_length=12"]),
+    ("run_ltv_with_param_noise.py", ["--noise_strengths=0.1", "--horizons=3", "--episode_length=10"]),
+    ("run_ltv_dynamic_regret_curve_analysis.py", ["--episode_lengths=20", "--noise_strengths=0.1"]),
+])
+def test_settings_file_round_trips(tmp_path, script, args):
+    import importlib
+    module = importlib.import_module(script[:-3])
+    run(script, *args, f"--out_dir={tmp_path}")
+    expected = experiment.parse_overrides(experiment.constants(vars(module)), args + [f"--out_dir={tmp_path}"])
+    record = experiment.read_settings(tmp_path)
+    assert record["settings"] == expected
+    assert record["script"] == script and record["wall_time_s"] >= 0 and "git_commit" in record
+
+
+def test_nothing_uses_pickle():
+    banned = ["import " + "pickle", "allow_pickle=" + "True", "weights_only=" + "False"]
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    offenders = [(f, b) for f in files if f.endswith((".py", ".md", ".sh"))
+                 for b in banned if b in (ROOT / f).read_text()]
+    assert files and offenders == []
