@@ -12,6 +12,7 @@ data: .venv/installed
 	$(PYTHON) run_ltv_ground_truth_parameters.py
 	$(PYTHON) run_ltv_with_param_noise.py
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py
+	$(PYTHON) run_ltv_with_nn_predictions.py
 
 figures: data
 	$(PYTHON) plot_dynamic_regret.py

@@ -6,6 +6,8 @@
    alternating, eps = 0.1, seed 200). Its time per episode at each horizon, times the number of
    grid episodes with that horizon, estimates the CVXPY time of the whole grid. The sampled
    episodes are also solved by the Riccati backend and their applied inputs compared.
+3. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
+   steps, 14 checkpoints, 10 horizons), once.
 
     python benchmark.py
     python benchmark.py --cvxpy_horizons=10,50 --repeats=1
@@ -28,6 +30,7 @@ import run_ltv_with_param_noise as grid
 REPEATS = 3  # end-to-end runs of the Riccati grid; the best wall time is reported
 CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
 CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
+NN_RUN = True  # also time the default network experiment (about a minute and a half)
 OUT_DIR = "data/benchmark"  # output folder
 # -----------------------------------------------------------------------------------------------
 
@@ -61,9 +64,19 @@ def main(argv=None):
         rows.append({"measurement": f"cvxpy episode, k = {k}, {noise_type}", "horizon": k, "episodes": 1,
                      "seconds": seconds})
         print(f"cvxpy, k = {k:3d}: {seconds:.2f} s per episode")
+    if s["NN_RUN"]:
+        import run_ltv_with_nn_predictions  # imports torch: only when asked
+
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            run_ltv_with_nn_predictions.main([f"--out_dir={tmp}"])
+            nn_seconds = time.perf_counter() - t0
+        rows.append({"measurement": "network experiment, end to end", "seconds": nn_seconds})
+        print(f"network experiment: {nn_seconds:.1f} s")
     sampled = pd.DataFrame(rows)
     # Grid horizons without a sample take the time of the nearest sampled horizon.
-    per_episode = np.interp(grid.HORIZONS, sampled["horizon"], sampled["seconds"])
+    timed = sampled.dropna(subset=["horizon"])
+    per_episode = np.interp(grid.HORIZONS, timed["horizon"], timed["seconds"])
     cvxpy_grid = float(per_episode.sum() * n_episodes)
     best = min(riccati)
     table = pd.concat([pd.DataFrame([

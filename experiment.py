@@ -153,6 +153,12 @@ def check_numbers(name, values, low, high=math.inf, integer=False):
     _check_unique(name, values)
 
 
+def check_increasing(name, values):
+    """``values`` strictly increasing (a checkpoint schedule, say)."""
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ConfigError(f"{name} must be strictly increasing, got {values}")
+
+
 def check_shared(s):
     """Checks of the constants that several run scripts share, for those that ``s`` has."""
     import ltv_system
@@ -307,8 +313,9 @@ class Sweep:
     :meth:`finish` returns the existing table).
     """
 
-    def __init__(self, script, settings, keys):
+    def __init__(self, script, settings, keys, extra=()):
         self.script, self.settings, self.keys = script, settings, list(keys)
+        self.extra = tuple(extra)  # further files or folders of the run that the script writes itself
         self.out = Path(settings["OUT_DIR"])
         self.chunks = self.out / "chunks"
         self.fingerprint = _jsonable({k: v for k, v in settings.items() if k not in UNFINGERPRINTED})
@@ -321,12 +328,13 @@ class Sweep:
             self._open()
 
     def _remove_results(self):
-        for name in RESULT_FILES:
-            (self.out / name).unlink(missing_ok=True)
+        for name in RESULT_FILES + self.extra:
+            path = self.out / name
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         shutil.rmtree(self.chunks, ignore_errors=True)
 
     def _remove_stale_temporaries(self):
-        for folder in (self.out, self.chunks):
+        for folder in (self.out, self.chunks, *(self.out / name for name in self.extra)):
             if folder.is_dir():
                 for tmp in folder.glob(".*.tmp"):
                     tmp.unlink(missing_ok=True)
@@ -346,7 +354,7 @@ class Sweep:
                 if what == "results" and not self.chunks.exists():
                     return True
         if self.out.is_dir() and not self.chunks.exists() and any(
-                (self.out / name).exists() for name in RESULT_FILES):
+                (self.out / name).exists() for name in RESULT_FILES + self.extra):
             raise ConfigError(f"OUT_DIR {self.out} holds results without their settings.json; "
                               "rerun with --fresh=True to replace them, or choose another --out_dir")
         return False
@@ -409,10 +417,10 @@ class Sweep:
         return table
 
 
-def open_sweep(script, settings, keys):
+def open_sweep(script, settings, keys, extra=()):
     """A :class:`Sweep`, or exit with status 2 and a one-line message if OUT_DIR holds other results."""
     try:
-        return Sweep(script, settings, keys)
+        return Sweep(script, settings, keys, extra)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -8,7 +8,10 @@ published terminal-cost accounting):
   annotated, cells with diverged episodes hatched and counted;
 - ``regret_curve_<setting>_<accounting>``: regret against episode length T from
   run_ltv_dynamic_regret_curve_analysis.py, one panel per (eps, horizon ratio), log axes shared
-  along each row, the line y = T for reference, values <= 0 drawn as marked magnitudes.
+  along each row, the line y = T for reference, values <= 0 drawn as marked magnitudes;
+- ``nn_regret_heatmap_<accounting>``: regret of MPC with the network's predictions from
+  run_ltv_with_nn_predictions.py, training steps by horizon, diverged episodes hatched;
+  ``nn_training_error``: MAE and MSE of the network against training steps (log-log).
 
     python plot_dynamic_regret.py
     python plot_dynamic_regret.py --param_noise_dir=/tmp/x --regret_curve_dir=/tmp/curve --figure_dir=/tmp/fig
@@ -28,12 +31,14 @@ import plotting
 # -----------------------------------------------------------------------------------------------
 PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
 REGRET_CURVE_DIR = "data/regret_curve"  # written by run_ltv_dynamic_regret_curve_analysis.py
+NN_PREDICTION_DIR = "data/nn_prediction"  # written by run_ltv_with_nn_predictions.py
 FIGURE_DIR = "figures"  # output folder for the figures
 ACCOUNTINGS = ("regret", "regret_published")  # which regret columns to plot
 # -----------------------------------------------------------------------------------------------
 
 GRID_COLUMNS = ("noise_type", "noise_strength", "horizon", "seed", "diverged")
 CURVE_COLUMNS = ("noise_type", "noise_strength", "horizon_ratio", "episode_length", "seed", "diverged")
+NN_COLUMNS = ("train_steps", "horizon", "mae", "mse", "diverged")
 TITLES = {"regret": "regret (true cost)", "regret_published": "regret_published (published terminal accounting)"}
 
 
@@ -101,10 +106,48 @@ def plot_curves(table, accounting, figure_dir):
         plotting.save(fig, figure_dir, f"regret_curve_{noise_type}_{accounting}")
 
 
+def plot_nn(table, accounting, figure_dir):
+    steps = sorted(table["train_steps"].unique())
+    ks = sorted(table["horizon"].unique())
+    grid = {c: table.pivot(index="train_steps", columns="horizon", values=c).reindex(index=steps, columns=ks)
+            for c in (accounting, "diverged")}
+    n_diverged = grid["diverged"].to_numpy(dtype=float)
+    fig, ax = plt.subplots(figsize=(12, 0.45 * len(steps) + 2), constrained_layout=True)
+    mapped = plotting.annotated_heatmap(ax, grid[accounting].to_numpy(), n_diverged, np.ones_like(n_diverged),
+                                        steps, ks)
+    ax.set_xlabel("prediction horizon k")
+    ax.set_ylabel("training steps (Adam updates)")
+    fig.colorbar(mapped, ax=ax, label=f"{accounting} (log scale)")
+    fig.suptitle(f"{TITLES[accounting]}, predictions from the network\n"
+                 "one episode per cell; hatched: it diverged (cost > 1e6 x OPT or not finite), its regret shown")
+    plotting.save(fig, figure_dir, f"nn_regret_heatmap_{accounting}")
+
+
+def plot_nn_training(folder, figure_dir):
+    training = experiment.read_table(Path(folder) / "training.csv", ("step", "mse", "mae"),
+                                     "run_ltv_with_nn_predictions.py")
+    checkpoints = experiment.read_settings(folder)["settings"]["TRAIN_CHECKPOINTS"]
+    after = training[training["step"] >= 1]
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for column in ("mae", "mse"):
+        ax.plot(after["step"], after[column], label=column.upper())
+    marked = training.set_index("step").loc[list(checkpoints)]
+    ax.plot(marked.index, marked["mae"], "o", color="black", markersize=4, label="checkpoints (MAE)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("training steps (Adam updates)")
+    ax.set_ylabel("error over all 20 outputs and T steps")
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend()
+    ax.set_title("prediction error of the network during training")
+    plotting.save(fig, figure_dir, "nn_training_error")
+
+
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     sources = [(s["PARAM_NOISE_DIR"], "run_ltv_with_param_noise.py", GRID_COLUMNS, plot_heatmaps),
-               (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", CURVE_COLUMNS, plot_curves)]
+               (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", CURVE_COLUMNS, plot_curves),
+               (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", NN_COLUMNS, plot_nn)]
     plotted = 0
     for folder, producer, columns, plot in sources:
         path = Path(folder) / "results.csv"
@@ -114,6 +157,8 @@ def main(argv=None):
         table = experiment.read_table(path, columns + s["ACCOUNTINGS"], producer)
         for accounting in s["ACCOUNTINGS"]:
             plot(table, accounting, s["FIGURE_DIR"])
+        if plot is plot_nn:
+            plot_nn_training(folder, s["FIGURE_DIR"])
         plotted += 1
     if not plotted:
         raise SystemExit("error: no data to plot; run the run_ltv_*.py scripts first")

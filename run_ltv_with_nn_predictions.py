@@ -1,0 +1,110 @@
+"""Online MPC whose predictions come from a network learning the problem data (Figures 8, 9).
+
+ONE training run of the network of nn_prediction.py on the T steps of the true system, evaluated
+at every checkpoint of TRAIN_CHECKPOINTS: the network's output at t = 0..T-1 is the predicted data
+of every step (the same whatever step a solve is made at), and online MPC runs for every horizon
+through the batched Riccati backend, with the true dynamics and the true cost. (The published code
+retrained the network from scratch for every horizon with the same seed: the same predictions, ten
+times the training.)
+
+    python run_ltv_with_nn_predictions.py
+    python run_ltv_with_nn_predictions.py --train_checkpoints=10,50 --horizons=10,50 --out_dir=/tmp/nn
+
+Writes into OUT_DIR: results.csv (one row per checkpoint and horizon), training.csv (step, mse,
+mae of the network after every number of updates), checkpoints/step_<n>.pt (the network's
+state_dict after n updates; load with nn_prediction.load_network, weights_only=True),
+trajectories.npz (x, u in row order), settings.json. Interrupted, it resumes: the saved
+checkpoints are loaded instead of training again.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import experiment
+import ltv_system
+import mpc
+import nn_prediction
+
+# -----------------------------------------------------------------------------------------------
+TRAIN_CHECKPOINTS = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000, 30000, 40000, 50000)  # Adam updates
+HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k <= EPISODE_LENGTH)
+HIDDEN = 256  # width of the two hidden layers
+LEARNING_RATE = 1e-4  # Adam step size
+TORCH_SEED = 0  # torch.manual_seed before the network is built (the published code's effective seed)
+SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+EPISODE_LENGTH = 100  # T, steps; also the number of training examples (t = 0..T-1)
+VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
+DEVICE = "cpu"  # torch device for training, e.g. "cuda" on a machine with a GPU
+OUT_DIR = "data/nn_prediction"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
+# -----------------------------------------------------------------------------------------------
+
+
+def validate(s):
+    experiment.check_shared(s)
+    experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
+    experiment.check_increasing("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"])
+    experiment.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 2, integer=True)
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    experiment.check_numbers("HIDDEN", s["HIDDEN"], 1, integer=True)
+    experiment.check_numbers("TORCH_SEED", s["TORCH_SEED"], 0, integer=True)
+    if not (np.isfinite(s["LEARNING_RATE"]) and s["LEARNING_RATE"] > 0):
+        raise experiment.ConfigError(f"LEARNING_RATE: {s['LEARNING_RATE']!r} must be finite and > 0")
+    try:
+        nn_prediction.check_device(s["DEVICE"])
+    except ValueError as error:
+        raise experiment.ConfigError(f"DEVICE: {error}") from None
+
+
+def checkpoint_outputs(s, system, out):
+    """The network's predicted data at every checkpoint, ``[C, T, 20]``, and the training table.
+
+    Trains (saving every checkpoint's weights and then training.csv) unless a previous run of
+    these settings left them; either way the outputs are computed from the saved weights on the
+    CPU, so a resumed run gives the same numbers as an uninterrupted one.
+    """
+    folder = out / "checkpoints"
+    paths = [folder / f"step_{c:06d}.pt" for c in s["TRAIN_CHECKPOINTS"]]
+    if not (all(p.is_file() for p in paths) and (out / "training.csv").is_file()):
+        folder.mkdir(parents=True, exist_ok=True)
+        network = nn_prediction.make_network(s["HIDDEN"], s["TORCH_SEED"])
+        for (steps, trained, mse, mae), path in zip(
+                nn_prediction.train(network, ltv_system.packed_data(system), s["LEARNING_RATE"],
+                                    s["TRAIN_CHECKPOINTS"], s["DEVICE"], progress=True), paths):
+            nn_prediction.save_weights(trained, path)
+        experiment.write_table(pd.DataFrame({"step": np.arange(mse.size), "mse": mse, "mae": mae}),
+                               out / "training.csv")
+    outputs = np.stack([nn_prediction.predicted_data(nn_prediction.load_network(p, s["HIDDEN"]), system.T)
+                        for p in paths])
+    return outputs, pd.read_csv(out / "training.csv")
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}
+    with experiment.open_sweep(__file__, s, chunks, extra=("training.csv", "checkpoints")) as sweep:
+        pending = sweep.pending()
+        if pending:
+            system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+            opt = mpc.solve_opt(system)
+            outputs, training = checkpoint_outputs(s, system, Path(s["OUT_DIR"]))
+            at_checkpoints = training.set_index("step").loc[list(s["TRAIN_CHECKPOINTS"])]
+        for key in pending:
+            k = chunks[key]
+            rollout = mpc.run_mpc(system, ltv_system.Predictions(base=outputs, k=k))
+            metrics = mpc.evaluate(system, opt, rollout)
+            metrics.update(mae=at_checkpoints["mae"].to_numpy(), mse=at_checkpoints["mse"].to_numpy())
+            table = experiment.grid_table(metrics, train_steps=s["TRAIN_CHECKPOINTS"])
+            table.insert(1, "horizon", k)
+            table = experiment.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
+                                           variant=s["VARIANT"])
+            sweep.save(key, table, x=rollout.x, u=rollout.u)
+        table = sweep.finish()
+    print(experiment.summary(sweep, table, started))
+
+
+if __name__ == "__main__":
+    main()
