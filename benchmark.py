@@ -45,8 +45,8 @@ def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
     riccati = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(s["REPEATS"]):
+    for _ in range(s["REPEATS"]):
+        with tempfile.TemporaryDirectory() as tmp:  # a new folder each time: nothing to resume
             t0 = time.perf_counter()
             grid.main([f"--out_dir={tmp}"])
             riccati.append(time.perf_counter() - t0)

@@ -175,6 +175,7 @@ def check_shared(s):
         "EPISODE_LENGTHS": lambda v: check_numbers("EPISODE_LENGTHS", v, 1, integer=True),
         "VARIANT": lambda v: check_choices("VARIANT", v, ltv_system.VARIANTS),
         "BACKEND": lambda v: check_choices("BACKEND", v, mpc.BACKENDS),
+        "TERMINAL_COST": lambda v: check_choices("TERMINAL_COST", v, mpc.TERMINAL_COSTS),
     }
     for name, check in checks.items():
         if name in s:

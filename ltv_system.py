@@ -267,9 +267,17 @@ class Predictions:
         if self.errors is not None:
             z = z + self.scale[..., None, None] * self.errors[..., : self.T - j, j, :]
         z = np.broadcast_to(z, shape).copy() if z.shape != shape or self.errors is None else z
-        np.maximum(z[..., CLIPPED], CLIP_MIN, out=z[..., CLIPPED])
-        np.maximum(z[..., QF_DIAG], CLIP_MIN, out=z[..., QF_DIAG])
-        return z
+        return _clip(z)
+
+    def last_step(self):
+        """Predicted data of the last step of every solve's window, ``t + n_t - 1``: ``[*batch_shape, T, 20]``."""
+        T = self.T
+        n = window_lengths(T, self.k)
+        z = self.base[..., np.arange(T) + n - 1, :]
+        if self.errors is not None:
+            z = z + self.scale[..., None, None] * self.errors[..., np.arange(T), n - 1, :]
+        z = np.broadcast_to(z, self.batch_shape + (T, N_PACKED)).copy()
+        return _clip(z)
 
     def dense(self):
         """The whole predicted data ``[*batch_shape, T, k, 20]``, NaN where ``j >= n_t``."""
@@ -277,6 +285,13 @@ class Predictions:
         for j in range(self.k):
             out[..., : self.T - j, j, :] = self.offset(j)
         return out
+
+
+def _clip(z):
+    """Clip the Q, R and terminal-Q diagonals of packed data below at CLIP_MIN, in place."""
+    np.maximum(z[..., CLIPPED], CLIP_MIN, out=z[..., CLIPPED])
+    np.maximum(z[..., QF_DIAG], CLIP_MIN, out=z[..., QF_DIAG])
+    return z
 
 
 def noisy_predictions(system, k, noise_types, noise_strengths, seeds):

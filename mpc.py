@@ -41,6 +41,7 @@ import ltv_system
 from ltv_system import discretize, unpack
 
 BACKENDS = ("riccati", "cvxpy")
+TERMINAL_COSTS = ("myopic", "zero", "dare", "oracle")
 DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged
 
 
@@ -50,6 +51,8 @@ class Opt:
 
     K: np.ndarray  # [T, 2, 2]
     kff: np.ndarray  # [T, 2]
+    P: np.ndarray  # [T+1, 2, 2] true cost-to-go V_t(x) = x' P_t x + 2 p_t' x + const
+    p: np.ndarray  # [T+1, 2]
     x: np.ndarray  # [T+1, 2]
     u: np.ndarray  # [T, 2]
     cost: float
@@ -131,33 +134,32 @@ def riccati_step(P, p, Q, R, xbar, Ad, Bd, c):
     return K, kff, P_new, p_new
 
 
-def _terminal(Qf, xbarf):
-    """Value function of the terminal cost: ``P = Qf``, ``p = -Qf xbarf``."""
-    return Qf, tuple(-v for v in _mv(Qf, xbarf))
-
-
 def _matrix(entries):
     return np.stack([np.stack(entries[:2], -1), np.stack(entries[2:], -1)], -2)
 
 
-def window_gains(predictions, variant):
+def window_gains(predictions, variant, terminal=None):
     """First-input gains of every solve, ``K [..., T, 2, 2]`` and ``kff [..., T, 2]``.
 
-    One backward sweep over the window offset j = k-1..0, vectorised over the batch and the solves.
-    At offset j only the solves t < T - j are inside their window (``j < n_t``); the solves with
-    ``n_t = j + 1`` start their recursion there from the terminal cost: every solve t <= T - k at
-    j = k - 1, and the one solve t = T - 1 - j at each smaller j.
+    ``terminal``: the terminal value function of every solve, ``(P [..., T, 2, 2], p [..., T, 2])``
+    with ``V(x) = x' P x + 2 p' x``; by default the myopic one of the predictions
+    (:func:`terminal_values`). One backward sweep over the window offset j = k-1..0, vectorised
+    over the batch and the solves. At offset j only the solves t < T - j are inside their window
+    (``j < n_t``); the solves with ``n_t = j + 1`` start their recursion there from the terminal
+    value: every solve t <= T - k at j = k - 1, and the one solve t = T - 1 - j at each smaller j.
     """
     T, k = predictions.T, predictions.k
+    P_end, p_end = terminal_values(predictions, variant) if terminal is None else terminal
+    P_end, p_end = _entries(np.broadcast_to(P_end, predictions.batch_shape + (T, 2, 2))), \
+        tuple(np.broadcast_to(p_end, predictions.batch_shape + (T, 2))[..., i] for i in range(2))
     P = [np.zeros(predictions.batch_shape + (T,)) for _ in range(4)]
     p = [np.zeros(predictions.batch_shape + (T,)) for _ in range(2)]
     for j in range(k - 1, -1, -1):
         active = T - j
         starting = slice(0, active) if j == k - 1 else slice(active - 1, active)
-        Q, R, xbar, Ad, Bd, c, Qf, xbarf = _packed_entries(predictions.offset(j), variant)
-        P_start, p_start = _terminal(Qf, xbarf)
-        for old, new in zip(P + p, P_start + p_start):
+        for old, new in zip(P + p, P_end + p_end):
             old[..., starting] = new[..., starting]
+        Q, R, xbar, Ad, Bd, c, _, _ = _packed_entries(predictions.offset(j), variant)
         K, kff, P_new, p_new = riccati_step(tuple(m[..., :active] for m in P),
                                             tuple(v[..., :active] for v in p), Q, R, xbar, Ad, Bd, c)
         for old, new in zip(P + p, P_new + p_new):
@@ -165,18 +167,54 @@ def window_gains(predictions, variant):
     return _matrix(K), np.stack(kff, -1)
 
 
+def terminal_values(predictions, variant, terminal_cost="myopic", opt=None):
+    """The terminal value function ``(P [..., T, 2, 2], p [..., T, 2])`` of every solve.
+
+    - "myopic" (published): the predicted terminal entries of the last predicted step,
+      ``P = Qf``, ``p = -Qf xbarf``;
+    - "zero": no terminal cost;
+    - "dare": the infinite-horizon LQR cost of the predicted system frozen at the window's last
+      step (``Ad, Bd, R`` of that step, state cost ``Qf``), centred on ``xbarf``:
+      ``P = solve_discrete_are(Ad, Bd, Qf, R)``, ``p = -P xbarf``;
+    - "oracle": the true cost-to-go at step ``t + n_t`` from OPT's full-horizon backward pass, with
+      its affine term (``opt`` required). With no prediction error MPC then equals OPT for every k.
+    """
+    if terminal_cost not in TERMINAL_COSTS:
+        raise ValueError(f"terminal_cost must be one of {TERMINAL_COSTS}, got {terminal_cost!r}")
+    T, k = predictions.T, predictions.k
+    if terminal_cost == "oracle":
+        if opt is None:
+            raise ValueError("terminal_cost 'oracle' needs opt, the true full-horizon solution")
+        end = np.arange(T) + ltv_system.window_lengths(T, k)
+        return opt.P[end], opt.p[end]
+    d = unpack(predictions.last_step())
+    if terminal_cost == "myopic":
+        return d["Qf"], -(d["Qf"] @ d["xbarf"][..., None])[..., 0]
+    if terminal_cost == "zero":
+        return np.zeros_like(d["Qf"]), np.zeros_like(d["xbarf"])
+    from scipy.linalg import solve_discrete_are
+
+    Ad, Bd, _ = discretize(d["A"], d["B"], d["w"], variant)
+    P = np.empty_like(d["Qf"])
+    for index in np.ndindex(P.shape[:-2]):
+        P[index] = solve_discrete_are(Ad[index], Bd[index], d["Qf"][index], d["R"][index])
+    return P, -(P @ d["xbarf"][..., None])[..., 0]
+
+
 def solve_opt(system):
     """OPT: the full-horizon recursion with the true data, rolled out on the true dynamics."""
     T = system.T
     K, kff = np.zeros((T, 2, 2)), np.zeros((T, 2))
-    P, p = _terminal(_entries(system.Q[T]), tuple(system.xbar[T]))
+    P_all, p_all = np.zeros((T + 1, 2, 2)), np.zeros((T + 1, 2))
+    P_all[T], p_all[T] = system.Q[T], -system.Q[T] @ system.xbar[T]
     Ad, Bd, c = discretize(system.A[:T], system.B[:T], system.w, system.variant)
     for t in range(T - 1, -1, -1):
-        K_t, kff_t, P, p = riccati_step(P, p, _entries(system.Q[t]), _entries(system.R[t]),
-                                        tuple(system.xbar[t]), _entries(Ad[t]), _entries(Bd[t]), tuple(c[t]))
-        K[t], kff[t] = _matrix(K_t), kff_t
+        K_t, kff_t, P, p = riccati_step(_entries(P_all[t + 1]), tuple(p_all[t + 1]), _entries(system.Q[t]),
+                                        _entries(system.R[t]), tuple(system.xbar[t]), _entries(Ad[t]),
+                                        _entries(Bd[t]), tuple(c[t]))
+        K[t], kff[t], P_all[t], p_all[t] = _matrix(K_t), kff_t, _matrix(P), p
     x, u = _rollout_gains(system, K, kff)
-    return Opt(K=K, kff=kff, x=x, u=u, cost=float(ltv_system.trajectory_cost(system, x, u)))
+    return Opt(K=K, kff=kff, P=P_all, p=p_all, x=x, u=u, cost=float(ltv_system.trajectory_cost(system, x, u)))
 
 
 def _rollout_gains(system, K, kff):
@@ -200,21 +238,24 @@ def _published_terminal(system, predictions, x, u):
     return np.einsum("...i,...ij,...j->...", e, d["Qf"], e)
 
 
-def run_mpc(system, predictions, backend="riccati", progress=False):
+def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cost="myopic"):
     """Online MPC episodes, one per batch index of ``predictions`` (``ltv_system.Predictions``).
 
     ``progress``: with the cvxpy backend, True shows a progress bar over solves; a tqdm bar passed
-    here is advanced instead (one bar for a whole sweep).
+    here is advanced instead (one bar for a whole sweep). ``terminal_cost``: see
+    :func:`terminal_values` (the published controller is "myopic").
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if predictions.T != system.T:
         raise ValueError(f"predictions are for T={predictions.T} steps, the system has T={system.T}")
+    opt = solve_opt(system) if terminal_cost == "oracle" else None
+    terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
     with np.errstate(over="ignore", invalid="ignore"):
         if backend == "riccati":
-            x, u = _rollout_gains(system, *window_gains(predictions, system.variant))
+            x, u = _rollout_gains(system, *window_gains(predictions, system.variant, terminal))
         else:
-            x, u = _cvxpy_rollout(system, predictions.dense(), progress)
+            x, u = _cvxpy_rollout(system, predictions.dense(), terminal, progress)
         terminal = _published_terminal(system, predictions, x, u)
     return Rollout(x=x, u=u, terminal_published=terminal)
 
@@ -250,10 +291,12 @@ def evaluate(system, opt, rollout):
 # --- the CVXPY slow path ---------------------------------------------------------------------
 
 
-def cvxpy_window(data, x0, variant):
+def cvxpy_window(data, x0, variant, terminal=None):
     """Solve one finite-horizon problem in CVXPY; ``data`` is packed ``[n, 20]``.
 
-    Returns the optimal states ``[n+1, 2]`` and inputs ``[n, 2]`` (NaN if the solver fails).
+    ``terminal``: ``(P, p)`` of the terminal value ``x' P x + 2 p' x``; by default the myopic
+    ``(x - xbarf)' Qf (x - xbarf)`` of the last step's entries. Returns the optimal states
+    ``[n+1, 2]`` and inputs ``[n, 2]`` (NaN if the solver fails).
     """
     import cvxpy as cp
 
@@ -267,7 +310,11 @@ def cvxpy_window(data, x0, variant):
     for j in range(n):
         constraints.append(x[j + 1] == Ad[j] @ x[j] + Bd[j] @ u[j] + c[j])
         cost += cp.quad_form(x[j] - d["xbar"][j], d["Q"][j]) + cp.quad_form(u[j], d["R"][j])
-    cost += cp.quad_form(x[n] - d["xbarf"][-1], d["Qf"][-1])
+    if terminal is None:
+        cost += cp.quad_form(x[n] - d["xbarf"][-1], d["Qf"][-1])
+    else:
+        P, p = terminal
+        cost += cp.quad_form(x[n], cp.psd_wrap(0.5 * (P + P.T))) + 2 * p @ x[n]
     problem = cp.Problem(cp.Minimize(cost), constraints)
     try:
         problem.solve(solver=cp.CLARABEL)
@@ -278,11 +325,13 @@ def cvxpy_window(data, x0, variant):
     return x.value, u.value
 
 
-def _cvxpy_rollout(system, predicted, progress):
+def _cvxpy_rollout(system, predicted, terminal, progress):
     T, k = predicted.shape[-3], predicted.shape[-2]
     n = ltv_system.window_lengths(T, k)
     lead = predicted.shape[:-3]
     flat = predicted.reshape((-1, T, k, ltv_system.N_PACKED))
+    P_end = np.broadcast_to(terminal[0], lead + (T, 2, 2)).reshape(-1, T, 2, 2)
+    p_end = np.broadcast_to(terminal[1], lead + (T, 2)).reshape(-1, T, 2)
     x = np.zeros((flat.shape[0], T + 1, 2))
     u = np.zeros((flat.shape[0], T, 2))
     own_bar = not hasattr(progress, "update")
@@ -291,7 +340,8 @@ def _cvxpy_rollout(system, predicted, progress):
         for b in range(flat.shape[0]):
             for t in range(T):
                 if np.all(np.isfinite(x[b, t])):
-                    u[b, t] = cvxpy_window(flat[b, t, :n[t]], x[b, t], system.variant)[1][0]
+                    u[b, t] = cvxpy_window(flat[b, t, :n[t]], x[b, t], system.variant,
+                                           (P_end[b, t], p_end[b, t]))[1][0]
                 else:
                     u[b, t] = np.nan
                 x[b, t + 1] = ltv_system.step(system, t, x[b, t], u[b, t])

@@ -30,6 +30,7 @@ NOISE_SEEDS = (200,)  # noise seeds, one generator per episode (the paper used o
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
@@ -61,7 +62,8 @@ def main(argv=None):
             k = int(ratio * T)  # as published
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
                                                        s["NOISE_SEEDS"])
-            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
+            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
+                                  terminal_cost=s["TERMINAL_COST"])
             table = experiment.grid_table(mpc.evaluate(system, mpc.solve_opt(system), rollout),
                                           noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
                                           seed=s["NOISE_SEEDS"])
@@ -69,7 +71,7 @@ def main(argv=None):
                                                       ("horizon", k)]):
                 table.insert(2 + position, name, value)
             table = experiment.add_columns(table, system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
-                                           backend=s["BACKEND"])
+                                           backend=s["BACKEND"], terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=_pad(rollout.x.reshape(-1, T + 1, 2), max(lengths) + 1),
                        u=_pad(rollout.u.reshape(-1, T, 2), max(lengths)))
         bar.close()

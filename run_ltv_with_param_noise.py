@@ -28,6 +28,7 @@ EPISODE_LENGTH = 100  # T, steps
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
@@ -52,12 +53,14 @@ def main(argv=None):
         for key in pending:
             k = chunks[key]
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
-            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar)
+            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
+                                  terminal_cost=s["TERMINAL_COST"])
             table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                           noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
             table.insert(2, "horizon", k)
             table = experiment.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
-                                           variant=s["VARIANT"], backend=s["BACKEND"])
+                                           variant=s["VARIANT"], backend=s["BACKEND"],
+                                           terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=rollout.x.reshape(-1, system.T + 1, 2), u=rollout.u.reshape(-1, system.T, 2))
         bar.close()
         table = sweep.finish()

@@ -134,3 +134,53 @@ def test_bad_input_raises_naming_the_parameter(system):
         mpc.run_mpc(system, predictions, "osqp")
     with pytest.raises(ValueError, match="predictions are for T=20 steps, the system has T=100"):
         mpc.run_mpc(system, ls.noisy_predictions(ls.make_system(20), 5, ("none",), (0.0,), (0,)))
+
+
+# --- terminal costs ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", ls.VARIANTS)
+def test_oracle_terminal_cost_without_error_equals_opt_for_every_k(variant):
+    # The oracle terminal value is the true cost-to-go with its affine term, so every window is
+    # the tail of the full-horizon problem: a strong check of the affine Riccati terms.
+    system = ls.make_system(60, 100, variant)
+    opt = mpc.solve_opt(system)
+    for k in (1, 2, 5, 17, 30, 59, 60):
+        rollout = mpc.run_mpc(system, ls.noisy_predictions(system, k, ("none",), (0.0,), (0,)), terminal_cost="oracle")
+        m = mpc.evaluate(system, opt, rollout)
+        assert abs(m["regret"].item()) < 1e-9
+        np.testing.assert_allclose(rollout.u[0, 0, 0], opt.u, rtol=0, atol=1e-9)
+
+
+def test_last_step_is_the_terminal_offset_of_every_window():
+    system = ls.make_system(12)
+    p = ls.noisy_predictions(system, 5, ("full",), (0.3,), (1,))
+    dense, last = p.dense(), p.last_step()
+    for t in range(12):
+        np.testing.assert_array_equal(last[..., t, :], dense[..., t, min(5, 12 - t) - 1, :])
+
+
+@pytest.mark.parametrize("terminal_cost", ["zero", "dare", "oracle"])
+def test_riccati_equals_cvxpy_for_every_terminal_cost(terminal_cost):
+    system = ls.make_system(20, 100)
+    predictions = ls.noisy_predictions(system, 6, ("disturbance", "full"), (0.1,), (200,))
+    fast = mpc.run_mpc(system, predictions, "riccati", terminal_cost=terminal_cost)
+    slow = mpc.run_mpc(system, predictions, "cvxpy", terminal_cost=terminal_cost)
+    assert np.abs(fast.u - slow.u).max() <= 1e-6
+
+
+def test_dare_terminal_value_solves_the_riccati_equation():
+    system = ls.make_system(15)
+    predictions = ls.noisy_predictions(system, 4, ("full",), (0.05,), (3,))
+    P, p = mpc.terminal_values(predictions, system.variant, "dare")
+    d = ls.unpack(predictions.last_step())
+    A, B, _ = ls.discretize(d["A"], d["B"], d["w"], system.variant)
+    BT, AT = np.swapaxes(B, -1, -2), np.swapaxes(A, -1, -2)
+    residual = AT @ P @ A - AT @ P @ B @ np.linalg.solve(d["R"] + BT @ P @ B, BT @ P @ A) + d["Qf"] - P
+    assert np.abs(residual).max() < 1e-9
+    np.testing.assert_allclose(p, -(P @ d["xbarf"][..., None])[..., 0])
+
+
+def test_unknown_terminal_cost_is_refused(system):
+    with pytest.raises(ValueError, match="terminal_cost must be one of"):
+        mpc.run_mpc(system, ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,)), terminal_cost="lqr")
