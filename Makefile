@@ -12,11 +12,15 @@ data: .venv/installed
 	$(PYTHON) run_ltv_ground_truth_parameters.py
 	$(PYTHON) run_ltv_with_param_noise.py
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=zero --out_dir=data/regret_curve_zero
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=dare --out_dir=data/regret_curve_dare
 	$(PYTHON) run_ltv_with_nn_predictions.py
+	$(PYTHON) run_perturbation_analysis.py
 
 figures: data
 	$(PYTHON) plot_dynamic_regret.py
 	$(PYTHON) plot_per_step_error.py
+	$(PYTHON) plot_perturbation_analysis.py
 
 test: .venv/installed
 	$(PYTHON) -m pytest

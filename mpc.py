@@ -265,7 +265,8 @@ def evaluate(system, opt, rollout):
 
     ``regret`` is the true cost minus OPT's. ``regret_published`` replaces the true terminal term
     by the predicted terminal cost of the last solve, as the published code did. ``per_step_error``
-    is the mean over t of ``||u_t - u^OPT_t(x_t)||`` (the clairvoyant action from the same state);
+    is the mean over t of ``e_t = ||u_t - u^OPT_t(x_t)||`` (the clairvoyant action from the same
+    state), ``sum_e2`` the sum over t of ``e_t^2``;
     ``per_step_error_published`` the mean over t and entries of ``|u_t - u*_t|`` along OPT's path.
     """
     x, u = rollout.x, rollout.u
@@ -283,6 +284,7 @@ def evaluate(system, opt, rollout):
             "regret": cost - opt.cost,
             "regret_published": cost_published - opt.cost,
             "per_step_error": e.mean(axis=-1),
+            "sum_e2": np.square(e).sum(axis=-1),  # sum_t e_t^2, the quantity of the regret bound (Step 3)
             "per_step_error_published": np.abs(u - opt.u).mean(axis=(-2, -1)),
             "diverged": diverged,
         }

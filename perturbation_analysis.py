@@ -1,0 +1,177 @@
+"""The constants behind Lin et al.'s regret pipeline, measured exactly on the LQ problem.
+
+For the true system and a window ``[t, t + n]`` with the published myopic terminal cost, the
+first input of the window's solution from state z is affine in z, the disturbances and the
+references (``mpc`` module docstring: ``u_0 = -K_0 z - kff_0``). With the backward-pass
+quantities of the window (``P_j``, ``K_j``, ``Acl_j = Ad_j - Bd_j K_j``, ``G = H_0^{-1} Bd_0'``)
+and the adjoint products ``L_1 = G``, ``L_{tau+1} = L_tau Acl_tau'``, the responses are exactly
+
+    d u_0 / d w_{t+tau}    = -(dc/dw) L_{tau+1} P_{tau+1}        tau = 0..n-1   (Step 1, q2_w)
+    d u_0 / d xbar_{t+tau} = L_tau Q_tau                       tau = 1..n     (q2_xbar; Q_n = Qf)
+    d (x_tau, u_tau) / d z = (Phi_tau, -K_tau Phi_tau),   Phi_0 = I, Phi_{tau+1} = Acl_tau Phi_tau  (q3)
+
+where ``dc/dw = dt`` for the published (forward Euler) variant and 1 for "paper-text". The
+q-functions are the operator norms of these matrices, worst case over every start t and window
+length n. The truncation term is ``||u^k_t(x) - u^T_t(x)||``, the k-step against the full-horizon
+first input from the same state.
+
+Step 2. With disturbance-only prediction errors the per-step error splits exactly,
+``u_t - u^T_t(x_t) = sum_tau (d u_0/d w_tau) (w_hat - w)_tau + (u^k_t(x_t) - u^T_t(x_t))``, so
+``e_t <= sum_tau q2_w(tau) rho_{t,tau} + truncation_t(k)`` with ``rho_{t,tau} = ||w_hat - w||``.
+
+Step 3. ``regret / (sqrt(cost(OPT) sum_t e_t^2) + sum_t e_t^2)``, the constant the O(.) hides.
+"""
+
+import numpy as np
+
+import ltv_system
+import mpc
+from mpc import _entries, _matrix, _mm, _tr, riccati_step
+
+
+def _window_pass(system, n):
+    """Backward pass of every full window of length n (starts t = 0..T-n), true data, myopic end.
+
+    Returns per offset j the entry tuples ``P[j]`` (value matrix of offset j, j = 0..n), ``K[j]``,
+    ``Acl[j]`` (j = 0..n-1) and ``G`` for the first step, each entry an array over the starts.
+    """
+    T = system.T
+    starts = np.arange(T - n + 1)
+    Ad, Bd, c = ltv_system.discretize(system.A[:T], system.B[:T], system.w, system.variant)
+    P = [None] * (n + 1)
+    K, Acl = [None] * n, [None] * n
+    P[n] = _entries(system.Q[starts + n])
+    p = tuple(-v for v in mpc._mv(P[n], tuple(system.xbar[starts + n].T)))
+    for j in range(n - 1, -1, -1):
+        step = starts + j
+        args = (_entries(system.Q[step]), _entries(system.R[step]), tuple(system.xbar[step].T),
+                _entries(Ad[step]), _entries(Bd[step]), tuple(c[step].T))
+        K[j], _, P[j], p = riccati_step(P[j + 1], p, *args)
+        Acl[j] = mpc._sub(args[3], _mm(args[4], K[j]))
+    BtP = _mm(_tr(_entries(Bd[starts])), P[1])
+    H = mpc._add(_entries(system.R[starts]), _mm(BtP, _entries(Bd[starts])))
+    G = _mm(mpc._inv(H), _tr(_entries(Bd[starts])))
+    return P, K, Acl, G
+
+
+def _norm2(M):
+    """Spectral norms of a batch of matrices ``[..., r, c]``."""
+    return np.linalg.norm(M, ord=2, axis=(-2, -1))
+
+
+def window_sensitivities(system, n):
+    """Exact responses of every full window of length n: norms ``[starts, tau]``.
+
+    Returns a dict with ``q2_w [starts, n]`` (tau = 0..n-1), ``q2_xbar [starts, n + 1]`` (tau =
+    0..n, zero at tau = 0), ``q3 [starts, n + 1]`` (tau = 0..n; the state only at tau = n) and the
+    matrices ``du_dw [starts, n, 2, 2]``, ``du_dxbar [starts, n + 1, 2, 2]``.
+    """
+    if not 1 <= n <= system.T:
+        raise ValueError(f"window length n must be in [1, {system.T}], got {n}")
+    P, K, Acl, G = _window_pass(system, n)
+    dc_dw = ltv_system.DT if system.variant == "published" else 1.0
+    starts = system.T - n + 1
+    du_dw = np.zeros((starts, n, 2, 2))
+    du_dxbar = np.zeros((starts, n + 1, 2, 2))
+    q3 = np.zeros((starts, n + 1))
+    L = G
+    Phi = (np.ones(starts), np.zeros(starts), np.zeros(starts), np.ones(starts))
+    for tau in range(n + 1):
+        if tau >= 1:
+            Q_tau = _entries(system.Q[np.arange(starts) + tau])  # the myopic terminal Q at tau = n
+            du_dxbar[:, tau] = _matrix(_mm(L, Q_tau))
+        if tau < n:
+            L_next = L if tau == 0 else _mm(L, _tr(Acl[tau]))  # L_{tau+1}
+            du_dw[:, tau] = -dc_dw * _matrix(_mm(L_next, P[tau + 1]))
+            L = L_next
+            state_and_input = np.concatenate([_matrix(Phi), -_matrix(_mm(K[tau], Phi))], axis=-2)
+            q3[:, tau] = _norm2(state_and_input)
+            Phi = _mm(Acl[tau], Phi)
+        else:
+            q3[:, tau] = _norm2(_matrix(Phi))
+    return {"q2_w": _norm2(du_dw), "q2_xbar": _norm2(du_dxbar), "q3": q3, "du_dw": du_dw, "du_dxbar": du_dxbar}
+
+
+def worst_case_sensitivities(system, lengths=None):
+    """q2_w, q2_xbar and q3 as functions of the lag tau: the worst case over all starts and all
+    window lengths in ``lengths`` (default 1..T). Returns arrays of length ``max(lengths) + 1``
+    (q2_w is 0 at tau = max(lengths), which no window reaches)."""
+    lengths = range(1, system.T + 1) if lengths is None else lengths
+    top = max(lengths)
+    worst = {name: np.zeros(top + 1) for name in ("q2_w", "q2_xbar", "q3")}
+    for n in lengths:
+        s = window_sensitivities(system, n)
+        for name in worst:
+            values = s[name].max(axis=0)
+            worst[name][: values.size] = np.maximum(worst[name][: values.size], values)
+    return worst
+
+
+def truncation(system, k, x, opt=None):
+    """``||u^k_t(x_t) - u^T_t(x_t)||`` for states ``x [..., T(+1), 2]``: k-step MPC with the true data
+    against OPT's full-horizon input from the same state, ``[..., T]``."""
+    opt = mpc.solve_opt(system) if opt is None else opt
+    K, kff = mpc.window_gains(ltv_system.Predictions(base=ltv_system.packed_data(system), k=k), system.variant)
+    x = np.asarray(x)[..., : system.T, :]
+    du = ((opt.K - K) @ x[..., None])[..., 0] + (opt.kff - kff)
+    return np.linalg.norm(du, axis=-1)
+
+
+def fit_decay(tau, q):
+    """Least squares of ``log q = log C + tau log lam`` over the finite positive points.
+
+    Returns ``C, lam, r2, n_points`` (NaN where fewer than two points).
+    """
+    tau, q = np.asarray(tau, dtype=float), np.asarray(q, dtype=float)
+    keep = np.isfinite(q) & (q > 0)
+    if keep.sum() < 2:
+        return np.nan, np.nan, np.nan, int(keep.sum())
+    X = np.stack([np.ones(keep.sum()), tau[keep]], axis=1)
+    y = np.log(q[keep])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    residual = y - X @ coef
+    total = np.sum((y - y.mean()) ** 2)
+    r2 = 1.0 - np.sum(residual ** 2) / total if total > 0 else 1.0
+    return float(np.exp(coef[0])), float(np.exp(coef[1])), float(r2), int(keep.sum())
+
+
+def fit_power(T, regret):
+    """Least squares of ``log regret = log c + alpha log T``: ``alpha``, its standard error, ``c``.
+
+    Only finite positive regrets count; NaN where fewer than three points remain.
+    """
+    T, regret = np.asarray(T, dtype=float), np.asarray(regret, dtype=float)
+    keep = np.isfinite(regret) & (regret > 0)
+    if keep.sum() < 3:
+        return np.nan, np.nan, np.nan
+    X = np.stack([np.ones(keep.sum()), np.log(T[keep])], axis=1)
+    y = np.log(regret[keep])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    residual = y - X @ coef
+    sigma2 = residual @ residual / (keep.sum() - 2)
+    se = np.sqrt(sigma2 * np.linalg.inv(X.T @ X)[1, 1])
+    return float(coef[1]), float(se), float(np.exp(coef[0]))
+
+
+def step2_ratios(system, opt, k, noise_strengths, seeds, q2_w):
+    """Per-step error over its Step-2 bound for disturbance-only episodes, ``[E, S, T]``.
+
+    ``q2_w`` is the worst-case response (length >= k). The bound is
+    ``sum_tau q2_w(tau) rho_{t,tau} + truncation_t(k)`` with ``rho`` the drawn disturbance errors.
+    """
+    predictions = ltv_system.noisy_predictions(system, k, ("disturbance",), noise_strengths, seeds)
+    rollout = mpc.run_mpc(system, predictions)
+    x, u = rollout.x[0], rollout.u[0]  # [E, S, T(+1), 2]
+    e = np.linalg.norm(u - (-(opt.K @ x[..., :-1, :, None])[..., 0] - opt.kff), axis=-1)
+    errors = predictions.errors[0, 0][..., ltv_system.W]  # [S, T, k, 2], unit scale
+    rho = predictions.scale[:, :, None, None] * np.linalg.norm(errors, axis=-1)  # [E, S, T, k]
+    bound = rho @ q2_w[:k] + truncation(system, k, x, opt)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(bound > 0, e / bound, np.where(e > 0, np.inf, 0.0))
+
+
+def implied_constant(regret, opt_cost, sum_e2):
+    """``regret / (sqrt(cost(OPT) sum e_t^2) + sum e_t^2)`` (NaN where the denominator is 0)."""
+    denominator = np.sqrt(np.asarray(opt_cost) * sum_e2) + sum_e2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(denominator > 0, np.asarray(regret) / denominator, np.nan)

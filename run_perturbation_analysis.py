@@ -1,0 +1,132 @@
+"""Measure the theory's own quantities on the paper's system (perturbation_analysis.py).
+
+1. Step 1: the exact responses q2_w(tau), q2_xbar(tau), q3(tau) (worst case over every window
+   start and length) and the truncation term against k, each with a fit C * lam**tau.
+2. Step 2: the per-step error against its bound at every step of every disturbance-only episode
+   of the grid (the grid of run_ltv_with_param_noise.py by default).
+3. Step 3: the implied constant regret / (sqrt(cost(OPT) sum e^2) + sum e^2) of every episode in
+   the results of the grid and curve sweeps (read from their folders: run them first).
+4. Growth exponents: regret ~ c T**alpha on the curve results, per setting, eps, horizon ratio and
+   terminal cost, fitted on the mean over noise seeds, with a standard error.
+
+    python run_perturbation_analysis.py
+    python run_perturbation_analysis.py --horizons=10,50 --seeds=200 --noise_strengths=0,0.1 --out_dir=/tmp/pa
+
+Writes into OUT_DIR: decay.csv (lag, q2_w, q2_xbar, q3, truncation), decay_fits.csv
+(quantity, C, lam, r2, n_points), step2.csv, step3.csv, exponents.csv, settings.json.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import experiment
+import ltv_system
+import mpc
+import perturbation_analysis as pa
+
+# -----------------------------------------------------------------------------------------------
+EPISODE_LENGTH = 100  # T, steps
+SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
+NOISE_STRENGTHS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # eps of the Step-2 episodes (disturbance only)
+HORIZONS = tuple(range(10, 101, 10))  # horizons k of the Step-2 episodes
+SEEDS = (200, 201, 202, 203, 204)  # noise seeds of the Step-2 episodes
+PARAM_NOISE_DIR = "data/param_noise"  # grid results for Step 3 (run_ltv_with_param_noise.py)
+REGRET_CURVE_DIRS = ("data/regret_curve", "data/regret_curve_zero", "data/regret_curve_dare")  # curve results
+# for Step 3 and the exponents, one per terminal cost (the Makefile's `data` target makes all three)
+OUT_DIR = "data/perturbation"  # output folder
+# -----------------------------------------------------------------------------------------------
+
+STEP3_COLUMNS = ("noise_type", "noise_strength", "horizon", "episode_length", "seed", "regret", "opt_cost",
+                 "sum_e2", "diverged")
+
+
+def validate(s):
+    experiment.check_shared(s)
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    if not s["REGRET_CURVE_DIRS"]:
+        raise experiment.ConfigError("REGRET_CURVE_DIRS must not be empty")
+
+
+def _curve_producer(folder):
+    return (f"run_ltv_dynamic_regret_curve_analysis.py --out_dir={folder}` with the `--terminal_cost` "
+            "that folder is for (see the Makefile)")
+
+
+def step1(system, opt):
+    worst = pa.worst_case_sensitivities(system)
+    lags = np.arange(system.T)
+    trunc = np.array([pa.truncation(system, k, opt.x, opt).max() if k >= 1 else np.nan for k in lags])
+    decay = pd.DataFrame({"lag": lags, "q2_w": worst["q2_w"][: system.T], "q2_xbar": worst["q2_xbar"][: system.T],
+                          "q3": worst["q3"][: system.T], "truncation": trunc})
+    fits = pd.DataFrame([(name, *pa.fit_decay(decay["lag"], decay[name]))
+                         for name in ("q2_w", "q2_xbar", "q3", "truncation")],
+                        columns=["quantity", "C", "lam", "r2", "n_points"])
+    return decay, fits, worst["q2_w"]
+
+
+def step2(s, system, opt, q2_w):
+    rows = []
+    for k in s["HORIZONS"]:
+        ratios = pa.step2_ratios(system, opt, k, s["NOISE_STRENGTHS"], s["SEEDS"], q2_w)
+        table = experiment.grid_table({"median_ratio": np.median(ratios, axis=-1), "max_ratio": ratios.max(axis=-1)},
+                                      noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
+        table.insert(1, "horizon", k)
+        rows.append(table)
+    return pd.concat(rows, ignore_index=True)
+
+
+def step3(s):
+    tables = [experiment.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", STEP3_COLUMNS,
+                                    "run_ltv_with_param_noise.py").assign(sweep="grid")]
+    for folder in s["REGRET_CURVE_DIRS"]:
+        tables.append(experiment.read_table(Path(folder) / "results.csv", STEP3_COLUMNS + ("horizon_ratio",),
+                                            _curve_producer(folder)).assign(sweep="curve"))
+    table = pd.concat(tables, ignore_index=True)
+    table["implied_constant"] = pa.implied_constant(table["regret"], table["opt_cost"], table["sum_e2"])
+    table.loc[table["diverged"], "implied_constant"] = np.nan
+    columns = ["sweep", *STEP3_COLUMNS[:-1], "implied_constant", "diverged", "horizon_ratio", "terminal_cost"]
+    return table.reindex(columns=columns)
+
+
+def exponents(s):
+    rows = []
+    for folder in s["REGRET_CURVE_DIRS"]:
+        curves = experiment.read_table(Path(folder) / "results.csv", STEP3_COLUMNS + ("horizon_ratio", "terminal_cost"),
+                                       _curve_producer(folder))
+        ok = curves[~curves["diverged"]]
+        means = ok.groupby(["noise_type", "noise_strength", "horizon_ratio", "terminal_cost", "episode_length"])[
+            "regret"].mean().reset_index()
+        for key, group in means.groupby(["noise_type", "noise_strength", "horizon_ratio", "terminal_cost"]):
+            alpha, se, c = pa.fit_power(group["episode_length"], group["regret"])
+            n_points = int((group["regret"] > 0).sum())
+            rows.append((*key, alpha, se, c, n_points, int(curves["seed"].nunique())))
+    return pd.DataFrame(rows, columns=["noise_type", "noise_strength", "horizon_ratio", "terminal_cost", "alpha",
+                                       "alpha_se", "c", "n_points", "n_seeds"])
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    out = Path(s["OUT_DIR"])
+    system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+    opt = mpc.solve_opt(system)
+    step3_table, exponent_table = step3(s), exponents(s)  # read the sweeps first: fail before any work
+    decay, fits, q2_w = step1(system, opt)
+    step2_table = step2(s, system, opt, q2_w)
+    for name, table in [("decay", decay), ("decay_fits", fits), ("step2", step2_table), ("step3", step3_table),
+                        ("exponents", exponent_table)]:
+        experiment.write_table(table, out / f"{name}.csv")
+    experiment.write_settings(out, __file__, s, started, experiment.now())
+    print(fits.to_string(index=False))
+    print(f"Step 2: max e_t / bound = {step2_table['max_ratio'].max():.12f} over "
+          f"{len(step2_table)} disturbance-only episodes")
+    ok = step3_table["implied_constant"].dropna()
+    print(f"Step 3: implied constant median {ok.median():.3g}, max {ok.max():.3g} over {len(ok)} episodes")
+    print(f"{(experiment.now() - started).total_seconds():.2f} s wall -> {out}/")
+
+
+if __name__ == "__main__":
+    main()
