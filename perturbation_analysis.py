@@ -107,6 +107,40 @@ def worst_case_sensitivities(system, lengths=None):
     return worst
 
 
+MATRIX_COLUMNS = np.array([0, 1, 2, 3, 6, 7, 8, 9, 10, 11, 12, 13])  # packed Q, R diagonals, A, B entries
+
+
+def matrix_sensitivities(system, n, scales, opt=None):
+    """First-order responses of the first input to the cost and dynamics matrices (q1-type).
+
+    For every full window of length n, every lag tau = 0..n-1 and every entry of ``Q, R``
+    (diagonals), ``A, B`` (all entries) at step ``t + tau`` (and of the terminal Q at tau = n), the
+    finite difference ``||u_0(data + delta e) - u_0(data)|| / delta`` of the first input from OPT's
+    state ``x*_t``, for every ``delta`` in ``scales``. The dependence is not affine, so the
+    quotient is a first-order response only where it agrees across scales. Returns
+    ``[len(scales), n + 1]``: the worst case over starts and entries at each lag.
+    """
+    opt = mpc.solve_opt(system) if opt is None else opt
+    T = system.T
+    base = ltv_system.packed_data(system)
+    scales = np.asarray(scales, dtype=float)
+    K0, kff0 = mpc.window_gains(ltv_system.Predictions(base=base, k=n), system.variant)
+    worst = np.zeros((scales.size, n + 1))
+    entries = np.arange(MATRIX_COLUMNS.size)
+    for tau in range(n + 1):
+        unit = np.zeros((MATRIX_COLUMNS.size, T, n, ltv_system.N_PACKED))  # one entry perturbed per episode
+        if tau < n:
+            unit[entries, :, tau, MATRIX_COLUMNS] = 1.0
+        else:  # the terminal Q diagonal, entered through the last predicted step
+            unit[[0, 1], :, n - 1, [16, 17]] = 1.0
+        K, kff = mpc.window_gains(ltv_system.Predictions(base=base, k=n, errors=unit, scale=scales[:, None]),
+                                  system.variant)
+        du = -((K - K0) @ opt.x[:T, :, None])[..., 0] - (kff - kff0)  # [scales, entries, T, 2]
+        response = np.linalg.norm(du, axis=-1)[..., : T - n + 1] / scales[:, None, None]
+        worst[:, tau] = response.max(axis=(-2, -1))
+    return worst
+
+
 def truncation(system, k, x, opt=None):
     """``||u^k_t(x_t) - u^T_t(x_t)||`` for states ``x [..., T(+1), 2]``: k-step MPC with the true data
     against OPT's full-horizon input from the same state, ``[..., T]``."""

@@ -1,7 +1,8 @@
 """Figures of the measured theory quantities, from run_perturbation_analysis.py's data.
 
-- ``perturbation_decay``: q2_w, q2_xbar, q3 against the lag tau and the truncation term against k
-  (log scale), each with its fitted ``C * lam**tau``;
+- ``perturbation_decay``: q2_w, q2_xbar, q3 against the lag tau, the truncation term against k
+  and the finite-difference responses q1 at every scale (log scale), each with its fitted
+  ``C * lam**tau``;
 - ``step2_tightness``: the per-step error over its Step-2 bound (median and maximum over the steps
   of each episode, worst seed), against k, one line per eps; the bound holds where it is <= 1;
 - ``step3_implied_constants``: the implied Step-3 constant of every non-diverged episode against
@@ -27,17 +28,28 @@ FIGURE_DIR = "figures"  # output folder for the figures
 
 PRODUCER = "run_perturbation_analysis.py"
 LABELS = {"q2_w": "q2_w(tau): ||du_0/dw_{t+tau}||", "q2_xbar": "q2_xbar(tau): ||du_0/dxbar_{t+tau}||",
-          "q3": "q3(tau): ||d(x_tau, u_tau)/dz||", "truncation": "truncation(k): max_t ||u^k_t - u^T_t||"}
+          "q3": "q3(tau): ||d(x_tau, u_tau)/dz||", "truncation": "truncation(k): max_t ||u^k_t - u^T_t||",
+          "q1": "q1(tau): ||du_0/d(Q, R, A, B)_{t+tau}|| (finite differences)"}
 
 
 def plot_decay(folder, figure_dir):
     decay = experiment.read_table(f"{folder}/decay.csv", ("lag", *LABELS), PRODUCER)
     fits = experiment.read_table(f"{folder}/decay_fits.csv", ("quantity", "C", "lam", "r2"), PRODUCER)
     fits = fits.set_index("quantity")
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4.2), constrained_layout=True)
-    for ax, name in zip(axes, LABELS):
+    fig, axes = plt.subplots(2, 3, figsize=(17, 8.5), constrained_layout=True)
+    axes.flat[-1].set_visible(False)
+    for ax, name in zip(axes.flat, LABELS):
         lag = decay["lag"].to_numpy()
-        plotting.log_curve(ax, lag, decay[name], label="measured (worst case)")
+        if name == "q2_xbar":  # zero at tau = 0 by construction: u_0 does not depend on xbar_t
+            decay_name = decay[lag >= 1]
+            plotting.log_curve(ax, lag[lag >= 1], decay_name[name], label="measured (worst case; 0 at tau = 0)")
+        elif name == "q1":
+            for column in [c for c in decay.columns if c.startswith("q1_scale_")]:
+                keep = decay[column].notna()
+                plotting.log_curve(ax, lag[keep], decay.loc[keep, column], label=f"delta = {column[9:]}")
+            lag = lag[decay["q1"].notna()]
+        else:
+            plotting.log_curve(ax, lag, decay[name], label="measured (worst case)")
         C, lam, r2 = fits.loc[name, ["C", "lam", "r2"]]
         ax.plot(lag, C * lam ** lag, "--", color="black", label=f"fit {C:.3g} x {lam:.3f}^tau (R2 = {r2:.3f})")
         ax.set_title(LABELS[name], fontsize=10)

@@ -1,7 +1,8 @@
 """Measure the theory's own quantities on the paper's system (perturbation_analysis.py).
 
 1. Step 1: the exact responses q2_w(tau), q2_xbar(tau), q3(tau) (worst case over every window
-   start and length) and the truncation term against k, each with a fit C * lam**tau.
+   start and length), the truncation term against k, and the finite-difference responses q1(tau)
+   to the cost and dynamics matrices, each with a fit C * lam**tau.
 2. Step 2: the per-step error against its bound at every step of every disturbance-only episode
    of the grid (the grid of run_ltv_with_param_noise.py by default).
 3. Step 3: the implied constant regret / (sqrt(cost(OPT) sum e^2) + sum e^2) of every episode in
@@ -12,7 +13,7 @@
     python run_perturbation_analysis.py
     python run_perturbation_analysis.py --horizons=10,50 --seeds=200 --noise_strengths=0,0.1 --out_dir=/tmp/pa
 
-Writes into OUT_DIR: decay.csv (lag, q2_w, q2_xbar, q3, truncation), decay_fits.csv
+Writes into OUT_DIR: decay.csv (lag, q2_w, q2_xbar, q3, truncation, q1 at every scale), decay_fits.csv
 (quantity, C, lam, r2, n_points), step2.csv, step3.csv, exponents.csv, settings.json.
 """
 
@@ -33,6 +34,8 @@ VARIANT = "published"  # "published" (the published figures) or "paper-text" (th
 NOISE_STRENGTHS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # eps of the Step-2 episodes (disturbance only)
 HORIZONS = tuple(range(10, 101, 10))  # horizons k of the Step-2 episodes
 SEEDS = (200, 201, 202, 203, 204)  # noise seeds of the Step-2 episodes
+Q1_WINDOW = 30  # window length n of the finite-difference responses to the cost and dynamics matrices
+Q1_SCALES = (1e-6, 1e-4, 1e-2)  # perturbation sizes of those finite differences; the fit uses the first
 PARAM_NOISE_DIR = "data/param_noise"  # grid results for Step 3 (run_ltv_with_param_noise.py)
 REGRET_CURVE_DIRS = ("data/regret_curve", "data/regret_curve_zero", "data/regret_curve_dare")  # curve results
 # for Step 3 and the exponents, one per terminal cost (the Makefile's `data` target makes all three)
@@ -46,6 +49,8 @@ STEP3_COLUMNS = ("noise_type", "noise_strength", "horizon", "episode_length", "s
 def validate(s):
     experiment.check_shared(s)
     experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    experiment.check_numbers("Q1_WINDOW", s["Q1_WINDOW"], 1, s["EPISODE_LENGTH"], integer=True)
+    experiment.check_numbers("Q1_SCALES", s["Q1_SCALES"], 1e-12, 1.0)
     if not s["REGRET_CURVE_DIRS"]:
         raise experiment.ConfigError("REGRET_CURVE_DIRS must not be empty")
 
@@ -55,14 +60,18 @@ def _curve_producer(folder):
             "that folder is for (see the Makefile)")
 
 
-def step1(system, opt):
+def step1(s, system, opt):
     worst = pa.worst_case_sensitivities(system)
     lags = np.arange(system.T)
     trunc = np.array([pa.truncation(system, k, opt.x, opt).max() if k >= 1 else np.nan for k in lags])
     decay = pd.DataFrame({"lag": lags, "q2_w": worst["q2_w"][: system.T], "q2_xbar": worst["q2_xbar"][: system.T],
                           "q3": worst["q3"][: system.T], "truncation": trunc})
+    q1 = pa.matrix_sensitivities(system, s["Q1_WINDOW"], s["Q1_SCALES"], opt)
+    for scale, values in zip(s["Q1_SCALES"], q1):
+        decay[f"q1_scale_{scale:g}"] = np.pad(values, (0, system.T - values.size), constant_values=np.nan)[: system.T]
+    decay["q1"] = decay[f"q1_scale_{s['Q1_SCALES'][0]:g}"]
     fits = pd.DataFrame([(name, *pa.fit_decay(decay["lag"], decay[name]))
-                         for name in ("q2_w", "q2_xbar", "q3", "truncation")],
+                         for name in ("q2_w", "q2_xbar", "q3", "truncation", "q1")],
                         columns=["quantity", "C", "lam", "r2", "n_points"])
     return decay, fits, worst["q2_w"]
 
@@ -114,7 +123,7 @@ def main(argv=None):
     system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
     opt = mpc.solve_opt(system)
     step3_table, exponent_table = step3(s), exponents(s)  # read the sweeps first: fail before any work
-    decay, fits, q2_w = step1(system, opt)
+    decay, fits, q2_w = step1(s, system, opt)
     step2_table = step2(s, system, opt, q2_w)
     for name, table in [("decay", decay), ("decay_fits", fits), ("step2", step2_table), ("step3", step3_table),
                         ("exponents", exponent_table)]:

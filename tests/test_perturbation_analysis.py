@@ -51,6 +51,15 @@ def test_sensitivities_equal_finite_differences_of_the_cvxpy_solution(variant):
     np.testing.assert_allclose(np.linalg.norm(jacobian, ord=2, axis=(1, 2)), s["q3"][t0, :n], atol=1e-4)
 
 
+def test_matrix_responses_are_first_order_at_small_scales():
+    system = ls.make_system(30)
+    q1 = pa.matrix_sensitivities(system, 8, (1e-6, 1e-5, 0.5))
+    assert q1.shape == (3, 9)
+    np.testing.assert_allclose(q1[0], q1[1], rtol=1e-3)  # finite differences in the linear regime agree
+    assert np.abs(q1[2] - q1[0]).max() > 1e-3  # a large perturbation is not first order
+    assert q1[0, -1] < q1[0, 0]
+
+
 def test_fit_decay_recovers_synthetic_constants():
     tau = np.arange(40)
     C, lam, r2, n_points = pa.fit_decay(tau, 3.5 * 0.82 ** tau)
@@ -100,11 +109,11 @@ def test_run_and_plot_scripts_end_to_end(tmp_path):
     for cost in ("myopic", "zero"):
         run("run_ltv_dynamic_regret_curve_analysis.py", "--episode_lengths=20,40,60", "--noise_strengths=0,0.1",
             f"--terminal_cost={cost}", "--noise_seeds=200,201", f"--out_dir={tmp_path}/curve_{cost}")
-    run("run_perturbation_analysis.py", "--episode_length=30", "--noise_strengths=0,0.1", "--horizons=3,30",
+    run("run_perturbation_analysis.py", "--episode_length=30", "--noise_strengths=0,0.1", "--horizons=3,30", "--q1_window=5",
         "--seeds=200", f"--param_noise_dir={tmp_path}/grid",
         f"--regret_curve_dirs={tmp_path}/curve_myopic,{tmp_path}/curve_zero", f"--out_dir={tmp_path}/pa")
     fits = pd.read_csv(tmp_path / "pa/decay_fits.csv")
-    assert fits["quantity"].tolist() == ["q2_w", "q2_xbar", "q3", "truncation"]
+    assert fits["quantity"].tolist() == ["q2_w", "q2_xbar", "q3", "truncation", "q1"]
     assert ((fits["lam"] > 0) & (fits["lam"] < 1)).all()
     assert pd.read_csv(tmp_path / "pa/step2.csv")["max_ratio"].max() <= 1 + 1e-9
     step3 = pd.read_csv(tmp_path / "pa/step3.csv")
