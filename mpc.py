@@ -67,53 +67,53 @@ class Rollout:
     terminal_published: np.ndarray  # [...] predicted terminal cost of the last solve (published accounting)
 
 
-# 2x2 algebra on entries. A matrix is the tuple of its entries (m00, m01, m10, m11), a vector the
-# tuple (v0, v1), each entry an array over the batch (or a scalar). numpy's batched matmul spends
-# about 25 ns per 2x2 product; elementwise operations on contiguous entry arrays are ~10x faster.
+# 2x2 algebra on entries (also used by perturbation_analysis). A matrix is the tuple of its entries
+# (m00, m01, m10, m11), a vector the tuple (v0, v1), each entry an array over the batch (or a
+# scalar). numpy's batched matmul spends about 25 ns per 2x2 product; elementwise operations on
+# contiguous entry arrays are ~10x faster.
 
 
-def _mm(X, Y):
+def mat_mul(X, Y):
     a, b, c, d = X
     e, f, g, h = Y
     return (a * e + b * g, a * f + b * h, c * e + d * g, c * f + d * h)
 
 
-def _mv(X, v):
+def mat_vec(X, v):
     return (X[0] * v[0] + X[1] * v[1], X[2] * v[0] + X[3] * v[1])
 
 
-def _tr(X):
+def mat_t(X):
     return (X[0], X[2], X[1], X[3])
 
 
-def _add(X, Y):
+def mat_add(X, Y):
     return tuple(x + y for x, y in zip(X, Y))
 
 
-def _sub(X, Y):
+def mat_sub(X, Y):
     return tuple(x - y for x, y in zip(X, Y))
 
 
-def _inv(X):
+def mat_inv(X):
     a, b, c, d = X
     det = a * d - b * c
     return (d / det, -b / det, -c / det, a / det)
 
 
-def _entries(M):
+def mat_entries(M):
     """Entries of matrices ``[..., 2, 2]`` as a tuple of views."""
     return (M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1])
 
 
-def _packed_entries(z, variant):
-    """Entries of packed data ``[..., 20]``: Q, R, xbar, Ad, Bd, c, Qf, xbarf (discrete model)."""
+def _stage_entries(z, variant):
+    """Entries of the stage data in packed data ``[..., 20]``: Q, R, xbar, Ad, Bd, c (discrete model)."""
     lead = z.shape[:-1]
     Ad, Bd, c = discretize(z[..., ltv_system.A_FLAT].reshape(lead + (2, 2)),
                            z[..., ltv_system.B_FLAT].reshape(lead + (2, 2)), z[..., ltv_system.W], variant)
-    e = [z[..., i] for i in range(ltv_system.N_PACKED)]
-    zero = np.zeros_like(e[0])
-    return ((e[0], zero, zero, e[1]), (e[2], zero, zero, e[3]), (e[4], e[5]), _entries(Ad),
-            _entries(Bd), tuple(c[..., i] for i in range(2)), (e[16], zero, zero, e[17]), (e[18], e[19]))
+    zero = np.zeros_like(z[..., 0])
+    return ((z[..., 0], zero, zero, z[..., 1]), (z[..., 2], zero, zero, z[..., 3]), (z[..., 4], z[..., 5]),
+            mat_entries(Ad), mat_entries(Bd), (c[..., 0], c[..., 1]))
 
 
 def riccati_step(P, p, Q, R, xbar, Ad, Bd, c):
@@ -121,20 +121,20 @@ def riccati_step(P, p, Q, R, xbar, Ad, Bd, c):
 
     ``P, p`` describe the value function of step j + 1. Returns ``K, kff, P_j, p_j``.
     """
-    BtP = _mm(_tr(Bd), P)
-    H_inv = _inv(_add(R, _mm(BtP, Bd)))
-    g = _add(_mv(P, c), p)
-    K = _mm(H_inv, _mm(BtP, Ad))
-    kff = _mv(H_inv, _mv(_tr(Bd), g))
-    Acl = _sub(Ad, _mm(Bd, K))
-    P_new = _add(Q, _mm(_mm(_tr(Ad), P), Acl))
+    BtP = mat_mul(mat_t(Bd), P)
+    H_inv = mat_inv(mat_add(R, mat_mul(BtP, Bd)))
+    g = mat_add(mat_vec(P, c), p)
+    K = mat_mul(H_inv, mat_mul(BtP, Ad))
+    kff = mat_vec(H_inv, mat_vec(mat_t(Bd), g))
+    Acl = mat_sub(Ad, mat_mul(Bd, K))
+    P_new = mat_add(Q, mat_mul(mat_mul(mat_t(Ad), P), Acl))
     off_diagonal = 0.5 * (P_new[1] + P_new[2])  # keep P symmetric against round-off
     P_new = (P_new[0], off_diagonal, off_diagonal, P_new[3])
-    p_new = _sub(_mv(_tr(Acl), g), _mv(Q, xbar))
+    p_new = mat_sub(mat_vec(mat_t(Acl), g), mat_vec(Q, xbar))
     return K, kff, P_new, p_new
 
 
-def _matrix(entries):
+def mat_stack(entries):
     return np.stack([np.stack(entries[:2], -1), np.stack(entries[2:], -1)], -2)
 
 
@@ -150,7 +150,7 @@ def window_gains(predictions, variant, terminal=None):
     """
     T, k = predictions.T, predictions.k
     P_end, p_end = terminal_values(predictions, variant) if terminal is None else terminal
-    P_end, p_end = _entries(np.broadcast_to(P_end, predictions.batch_shape + (T, 2, 2))), \
+    P_end, p_end = mat_entries(np.broadcast_to(P_end, predictions.batch_shape + (T, 2, 2))), \
         tuple(np.broadcast_to(p_end, predictions.batch_shape + (T, 2))[..., i] for i in range(2))
     P = [np.zeros(predictions.batch_shape + (T,)) for _ in range(4)]
     p = [np.zeros(predictions.batch_shape + (T,)) for _ in range(2)]
@@ -159,12 +159,12 @@ def window_gains(predictions, variant, terminal=None):
         starting = slice(0, active) if j == k - 1 else slice(active - 1, active)
         for old, new in zip(P + p, P_end + p_end):
             old[..., starting] = new[..., starting]
-        Q, R, xbar, Ad, Bd, c, _, _ = _packed_entries(predictions.offset(j), variant)
+        Q, R, xbar, Ad, Bd, c = _stage_entries(predictions.offset(j), variant)
         K, kff, P_new, p_new = riccati_step(tuple(m[..., :active] for m in P),
                                             tuple(v[..., :active] for v in p), Q, R, xbar, Ad, Bd, c)
         for old, new in zip(P + p, P_new + p_new):
             old[..., :active] = new
-    return _matrix(K), np.stack(kff, -1)
+    return mat_stack(K), np.stack(kff, -1)
 
 
 def terminal_values(predictions, variant, terminal_cost="myopic", opt=None):
@@ -209,10 +209,10 @@ def solve_opt(system):
     P_all[T], p_all[T] = system.Q[T], -system.Q[T] @ system.xbar[T]
     Ad, Bd, c = discretize(system.A[:T], system.B[:T], system.w, system.variant)
     for t in range(T - 1, -1, -1):
-        K_t, kff_t, P, p = riccati_step(_entries(P_all[t + 1]), tuple(p_all[t + 1]), _entries(system.Q[t]),
-                                        _entries(system.R[t]), tuple(system.xbar[t]), _entries(Ad[t]),
-                                        _entries(Bd[t]), tuple(c[t]))
-        K[t], kff[t], P_all[t], p_all[t] = _matrix(K_t), kff_t, _matrix(P), p
+        K_t, kff_t, P, p = riccati_step(mat_entries(P_all[t + 1]), tuple(p_all[t + 1]), mat_entries(system.Q[t]),
+                                        mat_entries(system.R[t]), tuple(system.xbar[t]), mat_entries(Ad[t]),
+                                        mat_entries(Bd[t]), tuple(c[t]))
+        K[t], kff[t], P_all[t], p_all[t] = mat_stack(K_t), kff_t, mat_stack(P), p
     x, u = _rollout_gains(system, K, kff)
     return Opt(K=K, kff=kff, P=P_all, p=p_all, x=x, u=u, cost=float(ltv_system.trajectory_cost(system, x, u)))
 

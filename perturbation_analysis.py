@@ -26,7 +26,7 @@ import numpy as np
 
 import ltv_system
 import mpc
-from mpc import _entries, _matrix, _mm, _tr, riccati_step
+from mpc import mat_add, mat_entries, mat_inv, mat_mul, mat_stack, mat_sub, mat_t, mat_vec, riccati_step
 
 
 def _window_pass(system, n):
@@ -40,17 +40,17 @@ def _window_pass(system, n):
     Ad, Bd, c = ltv_system.discretize(system.A[:T], system.B[:T], system.w, system.variant)
     P = [None] * (n + 1)
     K, Acl = [None] * n, [None] * n
-    P[n] = _entries(system.Q[starts + n])
-    p = tuple(-v for v in mpc._mv(P[n], tuple(system.xbar[starts + n].T)))
+    P[n] = mat_entries(system.Q[starts + n])
+    p = tuple(-v for v in mat_vec(P[n], tuple(system.xbar[starts + n].T)))
     for j in range(n - 1, -1, -1):
         step = starts + j
-        args = (_entries(system.Q[step]), _entries(system.R[step]), tuple(system.xbar[step].T),
-                _entries(Ad[step]), _entries(Bd[step]), tuple(c[step].T))
+        args = (mat_entries(system.Q[step]), mat_entries(system.R[step]), tuple(system.xbar[step].T),
+                mat_entries(Ad[step]), mat_entries(Bd[step]), tuple(c[step].T))
         K[j], _, P[j], p = riccati_step(P[j + 1], p, *args)
-        Acl[j] = mpc._sub(args[3], _mm(args[4], K[j]))
-    BtP = _mm(_tr(_entries(Bd[starts])), P[1])
-    H = mpc._add(_entries(system.R[starts]), _mm(BtP, _entries(Bd[starts])))
-    G = _mm(mpc._inv(H), _tr(_entries(Bd[starts])))
+        Acl[j] = mat_sub(args[3], mat_mul(args[4], K[j]))
+    BtP = mat_mul(mat_t(mat_entries(Bd[starts])), P[1])
+    H = mat_add(mat_entries(system.R[starts]), mat_mul(BtP, mat_entries(Bd[starts])))
+    G = mat_mul(mat_inv(H), mat_t(mat_entries(Bd[starts])))
     return P, K, Acl, G
 
 
@@ -78,17 +78,17 @@ def window_sensitivities(system, n):
     Phi = (np.ones(starts), np.zeros(starts), np.zeros(starts), np.ones(starts))
     for tau in range(n + 1):
         if tau >= 1:
-            Q_tau = _entries(system.Q[np.arange(starts) + tau])  # the myopic terminal Q at tau = n
-            du_dxbar[:, tau] = _matrix(_mm(L, Q_tau))
+            Q_tau = mat_entries(system.Q[np.arange(starts) + tau])  # the myopic terminal Q at tau = n
+            du_dxbar[:, tau] = mat_stack(mat_mul(L, Q_tau))
         if tau < n:
-            L_next = L if tau == 0 else _mm(L, _tr(Acl[tau]))  # L_{tau+1}
-            du_dw[:, tau] = -dc_dw * _matrix(_mm(L_next, P[tau + 1]))
+            L_next = L if tau == 0 else mat_mul(L, mat_t(Acl[tau]))  # L_{tau+1}
+            du_dw[:, tau] = -dc_dw * mat_stack(mat_mul(L_next, P[tau + 1]))
             L = L_next
-            state_and_input = np.concatenate([_matrix(Phi), -_matrix(_mm(K[tau], Phi))], axis=-2)
+            state_and_input = np.concatenate([mat_stack(Phi), -mat_stack(mat_mul(K[tau], Phi))], axis=-2)
             q3[:, tau] = _norm2(state_and_input)
-            Phi = _mm(Acl[tau], Phi)
+            Phi = mat_mul(Acl[tau], Phi)
         else:
-            q3[:, tau] = _norm2(_matrix(Phi))
+            q3[:, tau] = _norm2(mat_stack(Phi))
     return {"q2_w": _norm2(du_dw), "q2_xbar": _norm2(du_dxbar), "q3": q3, "du_dw": du_dw, "du_dxbar": du_dxbar}
 
 
