@@ -6,7 +6,10 @@
    alternating, eps = 0.1, seed 200). Its time per episode at each horizon, times the number of
    grid episodes with that horizon, estimates the CVXPY time of the whole grid. The sampled
    episodes are also solved by the Riccati backend and their applied inputs compared.
-3. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
+3. The constrained system (|u| <= CONSTRAINED_U_MAX): solves per second of the DPP-compiled
+   backend against the same problem built anew at every solve (the published code's approach),
+   one episode each at every horizon of CONSTRAINED_HORIZONS, and their largest input difference.
+4. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
    steps, 14 checkpoints, 10 horizons), once.
 
     python benchmark.py
@@ -30,6 +33,8 @@ import run_ltv_with_param_noise as grid
 REPEATS = 3  # end-to-end runs of the Riccati grid; the best wall time is reported
 CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
 CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
+CONSTRAINED_HORIZONS = (10, 50)  # horizons of the timed constrained episodes
+CONSTRAINED_U_MAX = 0.5  # input bound of the constrained episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 OUT_DIR = "data/benchmark"  # output folder
 # -----------------------------------------------------------------------------------------------
@@ -39,6 +44,8 @@ def validate(s):
     experiment.check_numbers("REPEATS", s["REPEATS"], 1, integer=True)
     experiment.check_numbers("CVXPY_HORIZONS", s["CVXPY_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
     experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
+    experiment.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
+    experiment.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
 
 
 def main(argv=None):
@@ -64,6 +71,18 @@ def main(argv=None):
         rows.append({"measurement": f"cvxpy episode, k = {k}, {noise_type}", "horizon": k, "episodes": 1,
                      "seconds": seconds})
         print(f"cvxpy, k = {k:3d}: {seconds:.2f} s per episode")
+    for k in s["CONSTRAINED_HORIZONS"]:
+        predictions = ltv_system.noisy_predictions(system, k, ("full",), (s["CVXPY_NOISE_STRENGTH"],),
+                                                   (grid.SEEDS[0],))
+        inputs = {}
+        for backend in ("dpp", "cvxpy"):
+            t0 = time.perf_counter()
+            inputs[backend] = mpc.run_mpc(system, predictions, backend, u_max=s["CONSTRAINED_U_MAX"]).u
+            rate = system.T / (time.perf_counter() - t0)
+            rows.append({"measurement": f"constrained {backend} solves per second, k = {k}", "seconds": rate})
+            print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
+        difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
+        rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "seconds": difference})
     if s["NN_RUN"]:
         import run_ltv_with_nn_predictions  # imports torch: only when asked
 

@@ -182,6 +182,27 @@ def check_shared(s):
             check(s[name])
 
 
+SYSTEMS = ("ltv", "ltv-constrained")
+
+
+def check_system(s):
+    """SYSTEM, its bounds U_MAX and X_MAX, and a BACKEND that can solve it."""
+    check_choices("SYSTEM", s["SYSTEM"], SYSTEMS)
+    for name in ("U_MAX", "X_MAX"):
+        if not s[name] > 0:
+            raise ConfigError(f"{name}: {s[name]!r} must be > 0 (inf disables the bound)")
+    if s["SYSTEM"] == "ltv-constrained" and s["BACKEND"] == "riccati":
+        raise ConfigError("BACKEND: 'riccati' solves unconstrained problems only; SYSTEM 'ltv-constrained' "
+                          "needs --backend=dpp (compiled CVXPY) or --backend=cvxpy")
+
+
+def bounds(s):
+    """The solver bounds of the settings: U_MAX and X_MAX for ltv-constrained, none for ltv."""
+    if s["SYSTEM"] == "ltv-constrained":
+        return {"u_max": s["U_MAX"], "x_max": s["X_MAX"]}
+    return {"u_max": float("inf"), "x_max": float("inf")}
+
+
 def _check_unique(name, values):
     if len(set(values)) != len(values):
         raise ConfigError(f"{name} has duplicated values: {values}")

@@ -23,7 +23,9 @@ The gains depend on the predicted data only, never on the state, and all predict
 episode is known before it runs. So the gains of all T solves of all episodes in a batch come from
 one backward sweep of k steps vectorised over (batch, solve); then the true dynamics are rolled out.
 
-Backend "cvxpy": every solve written and solved in CVXPY, the independent slow path.
+Backend "cvxpy": every solve written and solved in CVXPY, the independent slow path. Backend "dpp":
+the same problem compiled once per horizon (CVXPY parameters) and re-solved; it and "cvxpy" also
+take box constraints on the inputs and states (the constrained LTV system).
 
 OPT (clairvoyant) is the full-horizon recursion with the true data; its gains give the
 clairvoyant optimal action from any state, which defines the paper's per-step error.
@@ -40,7 +42,7 @@ from tqdm import tqdm
 import ltv_system
 from ltv_system import discretize, unpack
 
-BACKENDS = ("riccati", "cvxpy")
+BACKENDS = ("riccati", "cvxpy", "dpp")
 TERMINAL_COSTS = ("myopic", "zero", "dare", "oracle")
 DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged
 
@@ -56,6 +58,7 @@ class Opt:
     x: np.ndarray  # [T+1, 2]
     u: np.ndarray  # [T, 2]
     cost: float
+    status: str = "optimal"  # solver status of a constrained OPT (NaN trajectory and cost if it failed)
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,8 @@ class Rollout:
     x: np.ndarray  # [..., T+1, 2] true states
     u: np.ndarray  # [..., T, 2] applied inputs
     terminal_published: np.ndarray  # [...] predicted terminal cost of the last solve (published accounting)
+    inaccurate_solves: np.ndarray = 0  # [...] solves the solver reported optimal_inaccurate (CVXPY backends)
+    failed_solves: np.ndarray = 0  # [...] solves with no solution (infeasible, solver error): u = 0 applied
 
 
 # 2x2 algebra on entries (also used by perturbation_analysis). A matrix is the tuple of its entries
@@ -201,9 +206,22 @@ def terminal_values(predictions, variant, terminal_cost="myopic", opt=None):
     return P, -(P @ d["xbarf"][..., None])[..., 0]
 
 
-def solve_opt(system):
-    """OPT: the full-horizon recursion with the true data, rolled out on the true dynamics."""
+def solve_opt(system, u_max=np.inf, x_max=np.inf):
+    """OPT: the full-horizon problem with the true data, rolled out on the true dynamics.
+
+    Unconstrained: the Riccati recursion, whose gains give the clairvoyant input from any state.
+    With finite bounds ``|u| <= u_max`` or ``|x| <= x_max``: one CVXPY solve of the whole episode
+    (its gains are then None, and the paper's per-step error is not defined); if that problem has
+    no solution, the returned OPT has NaN trajectory and cost and says why in ``status``.
+    """
     T = system.T
+    if np.isfinite(u_max) or np.isfinite(x_max):
+        x, u, status = cvxpy_window(ltv_system.packed_data(system), np.zeros(2), system.variant,
+                                    u_max=u_max, x_max=x_max)
+        if np.all(np.isfinite(u)):
+            x, u = _rollout_inputs(system, u)
+        cost = float(ltv_system.trajectory_cost(system, x, u))  # NaN when the problem has no solution
+        return Opt(K=None, kff=None, P=None, p=None, x=x, u=u, cost=cost, status=status)
     K, kff = np.zeros((T, 2, 2)), np.zeros((T, 2))
     P_all, p_all = np.zeros((T + 1, 2, 2)), np.zeros((T + 1, 2))
     P_all[T], p_all[T] = system.Q[T], -system.Q[T] @ system.xbar[T]
@@ -229,6 +247,14 @@ def _rollout_gains(system, K, kff):
     return x, u
 
 
+def _rollout_inputs(system, u):
+    """True states under the open-loop inputs ``u [T, 2]`` from ``x_0 = 0``."""
+    x = np.zeros((system.T + 1, 2))
+    for t in range(system.T):
+        x[t + 1] = ltv_system.step(system, t, x[t], u[t])
+    return x, u
+
+
 def _published_terminal(system, predictions, x, u):
     """Predicted terminal cost of the last solve at its predicted state x_{T|T-1}."""
     d = unpack(predictions.offset(0)[..., -1, :])  # the solve at t = T - 1
@@ -238,26 +264,39 @@ def _published_terminal(system, predictions, x, u):
     return np.einsum("...i,...ij,...j->...", e, d["Qf"], e)
 
 
-def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cost="myopic"):
+def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cost="myopic", u_max=np.inf,
+            x_max=np.inf):
     """Online MPC episodes, one per batch index of ``predictions`` (``ltv_system.Predictions``).
 
-    ``progress``: with the cvxpy backend, True shows a progress bar over solves; a tqdm bar passed
-    here is advanced instead (one bar for a whole sweep). ``terminal_cost``: see
-    :func:`terminal_values` (the published controller is "myopic").
+    ``backend``: "riccati" (exact, batched, unconstrained only), "cvxpy" (every window built anew
+    in CVXPY, the reference) or "dpp" (one CVXPY problem per horizon compiled once and re-solved,
+    :class:`DppWindow`). ``progress``: with the CVXPY backends, True shows a progress bar over
+    solves; a tqdm bar passed here is advanced instead (one bar for a whole sweep).
+    ``terminal_cost``: see :func:`terminal_values` (the published controller is "myopic").
+    ``u_max``, ``x_max``: entrywise bounds on the inputs and predicted states of every window.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    for name, bound in (("u_max", u_max), ("x_max", x_max)):
+        if not bound > 0:
+            raise ValueError(f"{name} must be > 0 (inf for no bound), got {bound!r}")
+    constrained = np.isfinite(u_max) or np.isfinite(x_max)
+    if constrained and backend == "riccati":
+        raise ValueError("the riccati backend solves unconstrained problems only; "
+                         "with u_max or x_max use backend 'dpp' (or 'cvxpy')")
     if predictions.T != system.T:
         raise ValueError(f"predictions are for T={predictions.T} steps, the system has T={system.T}")
     opt = solve_opt(system) if terminal_cost == "oracle" else None
     terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
+    inaccurate = failed = np.zeros(predictions.batch_shape, dtype=int)
     with np.errstate(over="ignore", invalid="ignore"):
         if backend == "riccati":
             x, u = _rollout_gains(system, *window_gains(predictions, system.variant, terminal))
         else:
-            x, u = _cvxpy_rollout(system, predictions.dense(), terminal, progress)
+            x, u, inaccurate, failed = _cvxpy_rollout(system, predictions.dense(), terminal, progress, backend,
+                                                      u_max, x_max)
         terminal = _published_terminal(system, predictions, x, u)
-    return Rollout(x=x, u=u, terminal_published=terminal)
+    return Rollout(x=x, u=u, terminal_published=terminal, inaccurate_solves=inaccurate, failed_solves=failed)
 
 
 def evaluate(system, opt, rollout):
@@ -275,8 +314,10 @@ def evaluate(system, opt, rollout):
         e_T = x[..., -1, :] - system.xbar[-1]
         true_terminal = np.einsum("...i,ij,...j->...", e_T, system.Q[-1], e_T)
         cost_published = cost - true_terminal + rollout.terminal_published
-        u_clairvoyant = -(opt.K @ x[..., :-1, :, None])[..., 0] - opt.kff
-        e = np.linalg.norm(u - u_clairvoyant, axis=-1)
+        if opt.K is None:  # constrained OPT: no clairvoyant feedback law to compare with
+            e = np.full(u.shape[:-1], np.nan)
+        else:
+            e = np.linalg.norm(u - (-(opt.K @ x[..., :-1, :, None])[..., 0] - opt.kff), axis=-1)
         diverged = ~np.isfinite(cost) | (cost > DIVERGENCE_FACTOR * opt.cost)
         return {
             "cost": cost,
@@ -287,27 +328,35 @@ def evaluate(system, opt, rollout):
             "sum_e2": np.square(e).sum(axis=-1),  # sum_t e_t^2, the quantity of the regret bound (Step 3)
             "per_step_error_published": np.abs(u - opt.u).mean(axis=(-2, -1)),
             "diverged": diverged,
+            "inaccurate_solves": np.broadcast_to(rollout.inaccurate_solves, cost.shape),
+            "failed_solves": np.broadcast_to(rollout.failed_solves, cost.shape),
+            "opt_status": np.full(cost.shape, opt.status),
         }
 
 
 # --- the CVXPY slow path ---------------------------------------------------------------------
 
 
-def cvxpy_window(data, x0, variant, terminal=None):
-    """Solve one finite-horizon problem in CVXPY; ``data`` is packed ``[n, 20]``.
+def _window_matrices(data, variant):
+    d = unpack(data)
+    return d, *discretize(d["A"], d["B"], d["w"], variant)
+
+
+def cvxpy_window(data, x0, variant, terminal=None, u_max=np.inf, x_max=np.inf):
+    """Solve one finite-horizon problem in CVXPY, built anew; ``data`` is packed ``[n, 20]``.
 
     ``terminal``: ``(P, p)`` of the terminal value ``x' P x + 2 p' x``; by default the myopic
-    ``(x - xbarf)' Qf (x - xbarf)`` of the last step's entries. Returns the optimal states
-    ``[n+1, 2]`` and inputs ``[n, 2]`` (NaN if the solver fails).
+    ``(x - xbarf)' Qf (x - xbarf)`` of the last step's entries. ``u_max``, ``x_max``: bounds on
+    ``|u_j|`` and ``|x_{j+1}|`` entrywise. Returns the optimal states ``[n+1, 2]``, inputs
+    ``[n, 2]`` (NaN if the solver fails) and the solver status.
     """
     import cvxpy as cp
 
     n = data.shape[0]
-    d = unpack(data)
-    Ad, Bd, c = discretize(d["A"], d["B"], d["w"], variant)
+    d, Ad, Bd, c = _window_matrices(data, variant)
     x = cp.Variable((n + 1, 2))
     u = cp.Variable((n, 2))
-    constraints = [x[0] == x0]
+    constraints = [x[0] == x0] + _bounds(cp, x, u, u_max, x_max)
     cost = 0
     for j in range(n):
         constraints.append(x[j + 1] == Ad[j] @ x[j] + Bd[j] @ u[j] + c[j])
@@ -318,32 +367,116 @@ def cvxpy_window(data, x0, variant, terminal=None):
         P, p = terminal
         cost += cp.quad_form(x[n], cp.psd_wrap(0.5 * (P + P.T))) + 2 * p @ x[n]
     problem = cp.Problem(cp.Minimize(cost), constraints)
+    return _solve(cp, problem, x, u)
+
+
+def _bounds(cp, x, u, u_max, x_max):
+    bounds = []
+    if np.isfinite(u_max):
+        bounds.append(cp.abs(u) <= u_max)
+    if np.isfinite(x_max):
+        bounds.append(cp.abs(x[1:]) <= x_max)
+    return bounds
+
+
+def _solve(cp, problem, x, u):
     try:
         problem.solve(solver=cp.CLARABEL)
     except cp.error.SolverError:
-        pass
-    if problem.status != cp.OPTIMAL:
-        return np.full((n + 1, 2), np.nan), np.full((n, 2), np.nan)
-    return x.value, u.value
+        return np.full(x.shape, np.nan), np.full(u.shape, np.nan), "solver_error"
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return np.full(x.shape, np.nan), np.full(u.shape, np.nan), problem.status
+    return x.value, u.value, problem.status
 
 
-def _cvxpy_rollout(system, predicted, terminal, progress):
+class DppWindow:
+    """The window problem of horizon k in CVXPY, compiled once (DPP) and re-solved with new data.
+
+    Stage costs are written as ``||sqrt(Q) x - sqrt(Q) xbar||^2`` with the (diagonal) square roots
+    and their products with the reference as parameters, so that the problem is DPP; the terminal
+    value ``x' P x + 2 p' x`` enters through a factor ``L' L = P``. A window of ``n < k`` steps is
+    solved in the same problem: the steps after n are padded with ``x+ = x``, no stage cost and a
+    unit input cost, so the terminal value applies to ``x_n``. Solved by Clarabel (interior point:
+    accurate to 1e-8 at 3.7 ms per solve at k = 20, against 4.4 ms for OSQP at tolerance 1e-9).
+    """
+
+    def __init__(self, k, u_max=np.inf, x_max=np.inf):
+        import cvxpy as cp
+
+        self.cp, self.k = cp, k
+        self.x0 = cp.Parameter(2)
+        self.Ad = [cp.Parameter((2, 2)) for _ in range(k)]
+        self.Bd = [cp.Parameter((2, 2)) for _ in range(k)]
+        self.c = [cp.Parameter(2) for _ in range(k)]
+        self.q = [cp.Parameter(2, nonneg=True) for _ in range(k)]  # sqrt of the Q diagonal
+        self.qx = [cp.Parameter(2) for _ in range(k)]  # sqrt(Q) xbar
+        self.r = [cp.Parameter(2, nonneg=True) for _ in range(k)]  # sqrt of the R diagonal
+        self.L = cp.Parameter((2, 2))
+        self.p = cp.Parameter(2)
+        self.x = cp.Variable((k + 1, 2))
+        self.u = cp.Variable((k, 2))
+        x, u = self.x, self.u
+        constraints = [x[0] == self.x0] + _bounds(cp, x, u, u_max, x_max)
+        constraints += [x[j + 1] == self.Ad[j] @ x[j] + self.Bd[j] @ u[j] + self.c[j] for j in range(k)]
+        cost = sum(cp.sum_squares(cp.multiply(self.q[j], x[j]) - self.qx[j]) + cp.sum_squares(cp.multiply(self.r[j], u[j]))
+                   for j in range(k))
+        cost += cp.sum_squares(self.L @ x[k]) + 2 * self.p @ x[k]
+        self.problem = cp.Problem(cp.Minimize(cost), constraints)
+
+    def solve(self, data, x0, variant, terminal):
+        """First input and status of the window with packed ``data [n, 20]`` (n <= k) from ``x0``."""
+        n = data.shape[0]
+        d, Ad, Bd, c = _window_matrices(data, variant)
+        q = np.sqrt(np.diagonal(d["Q"], axis1=1, axis2=2))
+        r = np.sqrt(np.diagonal(d["R"], axis1=1, axis2=2))
+        self.x0.value = x0
+        for j in range(self.k):
+            inside = j < n
+            self.Ad[j].value = Ad[j] if inside else np.eye(2)
+            self.Bd[j].value = Bd[j] if inside else np.zeros((2, 2))
+            self.c[j].value = c[j] if inside else np.zeros(2)
+            self.q[j].value = q[j] if inside else np.zeros(2)
+            self.qx[j].value = q[j] * d["xbar"][j] if inside else np.zeros(2)
+            self.r[j].value = r[j] if inside else np.ones(2)
+        P, p = terminal
+        eigenvalues, vectors = np.linalg.eigh(0.5 * (P + P.T))
+        self.L.value = np.sqrt(np.maximum(eigenvalues, 0.0))[:, None] * vectors.T
+        self.p.value = p
+        x, u, status = _solve(self.cp, self.problem, self.x, self.u)
+        return x[: n + 1], u[:n], status
+
+
+def _cvxpy_rollout(system, predicted, terminal, progress, backend="cvxpy", u_max=np.inf, x_max=np.inf):
+    """Receding horizon with one CVXPY solve per step; a failed solve applies u = 0 and is counted."""
     T, k = predicted.shape[-3], predicted.shape[-2]
     n = ltv_system.window_lengths(T, k)
     lead = predicted.shape[:-3]
     flat = predicted.reshape((-1, T, k, ltv_system.N_PACKED))
     P_end = np.broadcast_to(terminal[0], lead + (T, 2, 2)).reshape(-1, T, 2, 2)
     p_end = np.broadcast_to(terminal[1], lead + (T, 2)).reshape(-1, T, 2)
+    if backend == "dpp":
+        window = DppWindow(k, u_max, x_max)
+        solve = window.solve
+    else:
+        def solve(data, x0, variant, end):
+            return cvxpy_window(data, x0, variant, end, u_max, x_max)
     x = np.zeros((flat.shape[0], T + 1, 2))
     u = np.zeros((flat.shape[0], T, 2))
+    inaccurate = np.zeros(flat.shape[0], dtype=int)
+    failed = np.zeros(flat.shape[0], dtype=int)
     own_bar = not hasattr(progress, "update")
-    bar = tqdm(total=flat.shape[0] * T, desc="cvxpy solves", unit="solve", disable=not progress) if own_bar else progress
+    bar = tqdm(total=flat.shape[0] * T, desc=f"{backend} solves", unit="solve", disable=not progress) if own_bar \
+        else progress
     try:
         for b in range(flat.shape[0]):
             for t in range(T):
                 if np.all(np.isfinite(x[b, t])):
-                    u[b, t] = cvxpy_window(flat[b, t, :n[t]], x[b, t], system.variant,
-                                           (P_end[b, t], p_end[b, t]))[1][0]
+                    _, plan, status = solve(flat[b, t, :n[t]], x[b, t], system.variant, (P_end[b, t], p_end[b, t]))
+                    inaccurate[b] += status == "optimal_inaccurate"
+                    if np.all(np.isfinite(plan[0])):
+                        u[b, t] = plan[0]
+                    else:
+                        u[b, t], failed[b] = 0.0, failed[b] + 1
                 else:
                     u[b, t] = np.nan
                 x[b, t + 1] = ltv_system.step(system, t, x[b, t], u[b, t])
@@ -351,4 +484,5 @@ def _cvxpy_rollout(system, predicted, terminal, progress):
     finally:
         if own_bar:
             bar.close()
-    return x.reshape(lead + (T + 1, 2)), u.reshape(lead + (T, 2))
+    return (x.reshape(lead + (T + 1, 2)), u.reshape(lead + (T, 2)), inaccurate.reshape(lead),
+            failed.reshape(lead))

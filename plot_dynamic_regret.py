@@ -16,7 +16,8 @@ published terminal-cost accounting):
     python plot_dynamic_regret.py
     python plot_dynamic_regret.py --param_noise_dir=/tmp/x --regret_curve_dir=/tmp/curve --figure_dir=/tmp/fig
 
-Writes PNG and PDF files into FIGURE_DIR. Reads only the data folders; a missing folder is skipped
+Figures of a system other than the paper's LTV system (the SYSTEM column of the results, e.g.
+ltv-constrained) carry its name as a prefix. Writes PNG and PDF files into FIGURE_DIR. Reads only the data folders; a missing folder is skipped
 with a message saying which run script makes it.
 """
 
@@ -60,10 +61,11 @@ def plot_heatmaps(table, accounting, figure_dir):
             ax.set_ylabel("noise strength eps")
             ax.set_title(f"{what} over {int(grid['n_total'].max())} seeds")
             fig.colorbar(mapped, ax=ax, label=f"{what} of {accounting} (log scale)")
-        fig.suptitle(f"{TITLES[accounting]}, prediction errors: {noise_type}\n"
+        prefix = plotting.system_prefix(table)
+        fig.suptitle(f"{prefix.replace('_', ': ')}{TITLES[accounting]}, prediction errors: {noise_type}\n"
                      f"white: no log colour (0 = |value| < {plotting.ROUND_OFF:g}, zero to round-off); "
                      "hatched: some episodes diverged, the value is the mean of the others")
-        plotting.save(fig, figure_dir, f"regret_heatmap_{noise_type}_{accounting}")
+        plotting.save(fig, figure_dir, f"{prefix}regret_heatmap_{noise_type}_{accounting}")
 
 
 def plot_curves(table, accounting, figure_dir):
@@ -100,10 +102,11 @@ def plot_curves(table, accounting, figure_dir):
                 handles.setdefault(label, handle)
         fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles),
                    bbox_to_anchor=(0.5, 0.05 / height))
-        fig.suptitle(f"{TITLES[accounting]} against T, prediction errors: {noise_type} "
+        prefix = plotting.system_prefix(table)
+        fig.suptitle(f"{prefix.replace('_', ': ')}{TITLES[accounting]} against T, prediction errors: {noise_type} "
                      f"(mean over {int(stats['n_total'].max())} seed(s); y-axes shared along each row)",
                      y=1 - 0.3 / height)
-        plotting.save(fig, figure_dir, f"regret_curve_{noise_type}_{accounting}")
+        plotting.save(fig, figure_dir, f"{prefix}regret_curve_{noise_type}_{accounting}")
 
 
 def plot_nn(table, accounting, figure_dir):

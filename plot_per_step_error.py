@@ -62,8 +62,9 @@ def main(argv=None):
             ax.legend(fontsize=7)
         for ax in axes.flat[len(eps):]:
             ax.set_visible(False)
-        fig.suptitle(f"{TITLES[definition]} (mean over noise seeds)")
-        plotting.save(fig, s["FIGURE_DIR"], definition)
+        prefix = plotting.system_prefix(table)
+        fig.suptitle(f"{prefix.replace('_', ': ')}{TITLES[definition]} (mean over noise seeds)")
+        plotting.save(fig, s["FIGURE_DIR"], f"{prefix}{definition}")
 
 
 if __name__ == "__main__":

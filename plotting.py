@@ -30,6 +30,15 @@ def seed_stats(table, by, value):
     return counts.join(stats, how="left").fillna({"n": 0})
 
 
+def system_prefix(table):
+    """Figure-name prefix of a results table's system: "" for the paper's LTV system (or a table
+    without a ``system`` column), ``"<system>_"`` otherwise, so figures of systems never collide."""
+    systems = table["system"].unique() if "system" in table else ["ltv"]
+    if len(systems) != 1:
+        raise ValueError(f"a results table must hold one system, found {list(systems)}")
+    return "" if systems[0] == "ltv" else f"{systems[0]}_"
+
+
 def save(fig, figure_dir, name):
     """Write ``figure_dir/name.png`` and ``.pdf`` and close the figure."""
     figure_dir = Path(figure_dir)

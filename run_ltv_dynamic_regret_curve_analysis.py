@@ -28,8 +28,11 @@ HORIZON_RATIOS = (0.1, 0.5, 1.0)  # horizon k = int(ratio * T), ratio in (0, 1]
 EPISODE_LENGTHS = tuple(range(20, 201, 20))  # T, steps
 NOISE_SEEDS = (200,)  # noise seeds, one generator per episode (the paper used one)
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+SYSTEM = "ltv"  # "ltv" (the paper's system) or "ltv-constrained" (with the bounds below)
+U_MAX = 0.5  # ltv-constrained: bound on |u_i| (inf disables); OPT's inputs reach 1.35 for system seed 100
+X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
-BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+BACKEND = "riccati"  # "riccati" (exact, batched, unconstrained), "cvxpy" (reference) or "dpp" (compiled CVXPY)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -38,6 +41,7 @@ FRESH = False  # True: replace results of other settings in OUT_DIR instead of r
 
 def validate(s):
     experiment.check_shared(s)
+    experiment.check_system(s)
     experiment.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
     T = min(s["EPISODE_LENGTHS"])
     for ratio in s["HORIZON_RATIOS"]:
@@ -54,8 +58,8 @@ def main(argv=None):
     with experiment.open_sweep(__file__, s, chunks) as sweep:
         pending = sweep.pending()
         per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"])
-        bar = tqdm(total=per_T * sum(chunks[key][0] for key in pending), desc="cvxpy solves", unit="solve",
-                   disable=s["BACKEND"] != "cvxpy")
+        bar = tqdm(total=per_T * sum(chunks[key][0] for key in pending), desc=f"{s['BACKEND']} solves",
+                   unit="solve", disable=s["BACKEND"] == "riccati")
         for key in pending:
             T, ratio = chunks[key]
             system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
@@ -63,14 +67,15 @@ def main(argv=None):
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
                                                        s["NOISE_SEEDS"])
             rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
-                                  terminal_cost=s["TERMINAL_COST"])
-            table = experiment.grid_table(mpc.evaluate(system, mpc.solve_opt(system), rollout),
+                                  terminal_cost=s["TERMINAL_COST"], **experiment.bounds(s))
+            table = experiment.grid_table(mpc.evaluate(system, mpc.solve_opt(system, **experiment.bounds(s)), rollout),
                                           noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
                                           seed=s["NOISE_SEEDS"])
             for position, (name, value) in enumerate([("horizon_ratio", ratio), ("episode_length", T),
                                                       ("horizon", k)]):
                 table.insert(2 + position, name, value)
-            table = experiment.add_columns(table, system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
+            table = experiment.add_columns(table, system=s["SYSTEM"], **experiment.bounds(s),
+                                           system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
                                            backend=s["BACKEND"], terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=_pad(rollout.x.reshape(-1, T + 1, 2), max(lengths) + 1),
                        u=_pad(rollout.u.reshape(-1, T, 2), max(lengths)))

@@ -26,8 +26,11 @@ HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k 
 SEEDS = (200, 201, 202, 203, 204)  # noise seeds, one generator per episode
 EPISODE_LENGTH = 100  # T, steps
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+SYSTEM = "ltv"  # "ltv" (the paper's system) or "ltv-constrained" (with the bounds below)
+U_MAX = 0.5  # ltv-constrained: bound on |u_i| (inf disables); OPT's inputs reach 1.35 for system seed 100
+X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
-BACKEND = "riccati"  # "riccati" (exact, batched) or "cvxpy" (the slow reference path)
+BACKEND = "riccati"  # "riccati" (exact, batched, unconstrained), "cvxpy" (reference) or "dpp" (compiled CVXPY)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -36,6 +39,7 @@ FRESH = False  # True: replace results of other settings in OUT_DIR instead of r
 
 def validate(s):
     experiment.check_shared(s)
+    experiment.check_system(s)
     experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
 
 
@@ -46,19 +50,20 @@ def main(argv=None):
     with experiment.open_sweep(__file__, s, chunks) as sweep:
         pending = sweep.pending()
         system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
-        opt = mpc.solve_opt(system)
+        opt = mpc.solve_opt(system, **experiment.bounds(s))
         n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
-        bar = tqdm(total=n_episodes * len(pending) * system.T, desc="cvxpy solves", unit="solve",
-                   disable=s["BACKEND"] != "cvxpy")
+        bar = tqdm(total=n_episodes * len(pending) * system.T, desc=f"{s['BACKEND']} solves", unit="solve",
+                   disable=s["BACKEND"] == "riccati")
         for key in pending:
             k = chunks[key]
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
             rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
-                                  terminal_cost=s["TERMINAL_COST"])
+                                  terminal_cost=s["TERMINAL_COST"], **experiment.bounds(s))
             table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                           noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
             table.insert(2, "horizon", k)
-            table = experiment.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
+            table = experiment.add_columns(table, episode_length=system.T, system=s["SYSTEM"],
+                                           **experiment.bounds(s), system_seed=s["SYSTEM_SEED"],
                                            variant=s["VARIANT"], backend=s["BACKEND"],
                                            terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=rollout.x.reshape(-1, system.T + 1, 2), u=rollout.u.reshape(-1, system.T, 2))

@@ -79,7 +79,7 @@ def test_per_step_errors_follow_their_definitions(system, opt):
 
 
 def test_opt_equals_cvxpy_full_horizon_solution(system, opt):
-    x, u = mpc.cvxpy_window(ls.packed_data(system), np.zeros(2), system.variant)
+    x, u, _ = mpc.cvxpy_window(ls.packed_data(system), np.zeros(2), system.variant)
     np.testing.assert_allclose(u, opt.u, rtol=0, atol=1e-6)
     np.testing.assert_allclose(x, opt.x, rtol=0, atol=1e-6)
 
@@ -119,13 +119,13 @@ def test_large_cost_counts_as_diverged(system, opt):
     assert mpc.evaluate(system, opt, big)["diverged"].item()
 
 
-def test_cvxpy_backend_records_divergence_as_nan_not_crash():
+def test_cvxpy_backend_records_failed_solves_not_crash():
     system = ls.make_system(8, 100)
     opt = mpc.solve_opt(system)
     base = ls.packed_data(system).copy()
     base[:, ls.A_FLAT] *= 1e150
     m = mpc.evaluate(system, opt, mpc.run_mpc(system, ls.Predictions(base=base, k=3), "cvxpy"))
-    assert m["diverged"].item()
+    assert m["failed_solves"].item() == 8  # recorded in the row; u = 0 applied
 
 
 def test_bad_input_raises_naming_the_parameter(system):
@@ -184,3 +184,46 @@ def test_dare_terminal_value_solves_the_riccati_equation():
 def test_unknown_terminal_cost_is_refused(system):
     with pytest.raises(ValueError, match="terminal_cost must be one of"):
         mpc.run_mpc(system, ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,)), terminal_cost="lqr")
+
+
+# --- the constrained system (box bounds, CVXPY backends) --------------------------------------
+
+
+def test_dpp_backend_without_bounds_equals_riccati():
+    system = ls.make_system(30, 100)
+    predictions = ls.noisy_predictions(system, 8, ("disturbance", "full"), (0.1,), (200,))
+    assert np.abs(mpc.run_mpc(system, predictions, "dpp").u - mpc.run_mpc(system, predictions).u).max() <= 1e-6
+
+
+def test_bounded_inputs_are_respected_and_both_cvxpy_backends_agree():
+    system = ls.make_system(30, 100)
+    predictions = ls.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.2), (200,))
+    dpp = mpc.run_mpc(system, predictions, "dpp", u_max=0.4)
+    rebuilt = mpc.run_mpc(system, predictions, "cvxpy", u_max=0.4)
+    assert np.abs(dpp.u).max() <= 0.4 + 1e-7
+    assert np.abs(mpc.run_mpc(system, predictions).u).max() > 0.4  # the bound binds
+    assert np.abs(dpp.u - rebuilt.u).max() <= 1e-5
+    opt = mpc.solve_opt(system, u_max=0.4)
+    assert opt.K is None and np.abs(opt.u).max() <= 0.4 + 1e-7
+    m = mpc.evaluate(system, opt, dpp)
+    assert np.all(m["regret"] >= -1e-6) and np.all(np.isnan(m["per_step_error"]))
+    assert np.all(m["failed_solves"] == 0)
+
+
+def test_infeasible_state_box_is_recorded_not_raised():
+    system = ls.make_system(10, 100)
+    opt = mpc.solve_opt(system, u_max=0.01, x_max=1e-4)  # |Bd u| cannot cancel the disturbance
+    assert opt.status == "infeasible" and np.isnan(opt.cost)
+    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 3, ("none",), (0.0,), (0,)), "dpp",
+                          u_max=0.01, x_max=1e-4)
+    assert rollout.failed_solves.item() == 10 and np.all(rollout.u == 0.0)
+    m = mpc.evaluate(system, opt, rollout)
+    assert m["opt_status"].item() == "infeasible" and np.isnan(m["regret"].item())
+
+
+def test_bounds_are_refused_by_the_riccati_backend(system):
+    predictions = ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
+    with pytest.raises(ValueError, match="riccati backend solves unconstrained problems only"):
+        mpc.run_mpc(system, predictions, u_max=0.5)
+    with pytest.raises(ValueError, match="u_max must be > 0"):
+        mpc.run_mpc(system, predictions, "dpp", u_max=0.0)

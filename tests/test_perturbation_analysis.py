@@ -42,10 +42,10 @@ def test_sensitivities_equal_finite_differences_of_the_cvxpy_solution(variant):
                 data[n - 1, 18 + i] += delta
             np.testing.assert_allclose((first_input(data) - base) / delta, s["du_dxbar"][t0, tau][:, i], atol=2e-5)
     # q3: the window's state and input trajectories against the initial state.
-    x0, u0 = mpc.cvxpy_window(window, z, variant)
+    x0, u0, _ = mpc.cvxpy_window(window, z, variant)
     columns = []
     for i in range(2):
-        x1, u1 = mpc.cvxpy_window(window, z + delta * np.eye(2)[i], variant)
+        x1, u1, _ = mpc.cvxpy_window(window, z + delta * np.eye(2)[i], variant)
         columns.append(np.concatenate([(x1[:n] - x0[:n]), (u1 - u0)], axis=1) / delta)  # [n, 4]
     jacobian = np.stack(columns, axis=-1)  # [n, 4, 2]
     np.testing.assert_allclose(np.linalg.norm(jacobian, ord=2, axis=(1, 2)), s["q3"][t0, :n], atol=1e-4)

@@ -211,3 +211,17 @@ def test_nothing_uses_pickle():
     offenders = [(f, b) for f in files if f.endswith((".py", ".md", ".sh"))
                  for b in banned if b in (ROOT / f).read_text()]
     assert files and offenders == []
+
+
+def test_constrained_sweep_records_its_system_and_solver_counts(tmp_path):
+    args = ["run_ltv_with_param_noise.py", "--system=ltv-constrained", "--backend=dpp", "--noise_strengths=0.1",
+            "--horizons=3", "--seeds=200", "--episode_length=10"]
+    run(*args, "--u_max=0.3", f"--out_dir={tmp_path}/ok")
+    table = pd.read_csv(tmp_path / "ok/results.csv")
+    assert (table["system"] == "ltv-constrained").all() and (table["u_max"] == 0.3).all()
+    assert (table["failed_solves"] == 0).all() and (table["regret"] >= -1e-6).all()
+    run(*args, "--u_max=0.01", "--x_max=1e-4", f"--out_dir={tmp_path}/infeasible")
+    table = pd.read_csv(tmp_path / "infeasible/results.csv")
+    assert (table["failed_solves"] == 10).all() and (table["opt_status"] == "infeasible").all()
+    refused = run(*args[:2], f"--out_dir={tmp_path}/refused", check=False)
+    assert refused.returncode == 2 and "needs --backend=dpp" in refused.stderr
