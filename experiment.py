@@ -174,7 +174,7 @@ def check_shared(s):
         "EPISODE_LENGTH": lambda v: check_numbers("EPISODE_LENGTH", v, 1, integer=True),
         "EPISODE_LENGTHS": lambda v: check_numbers("EPISODE_LENGTHS", v, 1, integer=True),
         "VARIANT": lambda v: check_choices("VARIANT", v, ltv_system.VARIANTS),
-        "BACKEND": lambda v: check_choices("BACKEND", v, mpc.BACKENDS),
+        "BACKEND": lambda v: check_choices("BACKEND", v, BACKENDS),
         "TERMINAL_COST": lambda v: check_choices("TERMINAL_COST", v, mpc.TERMINAL_COSTS),
     }
     for name, check in checks.items():
@@ -182,25 +182,67 @@ def check_shared(s):
             check(s[name])
 
 
-SYSTEMS = ("ltv", "ltv-constrained")
+# The systems a grid or curve script can run, and the backends that solve each.
+SYSTEM_BACKENDS = {"ltv": ("riccati", "cvxpy", "dpp"), "ltv-constrained": ("dpp", "cvxpy"),
+                   "nonlinear": ("ipopt",)}
+SYSTEMS = tuple(SYSTEM_BACKENDS)
+BACKENDS = ("riccati", "cvxpy", "dpp", "ipopt")
 
 
 def check_system(s):
-    """SYSTEM, its bounds U_MAX and X_MAX, and a BACKEND that can solve it."""
+    """SYSTEM, its bounds U_MAX and X_MAX, GAMMA, and a BACKEND that can solve it."""
     check_choices("SYSTEM", s["SYSTEM"], SYSTEMS)
     for name in ("U_MAX", "X_MAX"):
         if not s[name] > 0:
             raise ConfigError(f"{name}: {s[name]!r} must be > 0 (inf disables the bound)")
-    if s["SYSTEM"] == "ltv-constrained" and s["BACKEND"] == "riccati":
-        raise ConfigError("BACKEND: 'riccati' solves unconstrained problems only; SYSTEM 'ltv-constrained' "
-                          "needs --backend=dpp (compiled CVXPY) or --backend=cvxpy")
+    if not math.isfinite(s["GAMMA"]):
+        raise ConfigError(f"GAMMA: {s['GAMMA']!r} must be finite")
+    if s["BACKEND"] not in SYSTEM_BACKENDS[s["SYSTEM"]]:
+        why = " (the riccati backend solves unconstrained problems only)" if s["BACKEND"] == "riccati" else ""
+        raise ConfigError(f"BACKEND: {s['BACKEND']!r} cannot solve SYSTEM {s['SYSTEM']!r}{why}; it needs "
+                          + " or ".join(f"--backend={b}" for b in SYSTEM_BACKENDS[s["SYSTEM"]]))
+    if s["SYSTEM"] == "nonlinear" and not math.isinf(s["X_MAX"]):
+        raise ConfigError("X_MAX: the nonlinear system takes input bounds only (X_MAX must be inf)")
 
 
 def bounds(s):
-    """The solver bounds of the settings: U_MAX and X_MAX for ltv-constrained, none for ltv."""
-    if s["SYSTEM"] == "ltv-constrained":
-        return {"u_max": s["U_MAX"], "x_max": s["X_MAX"]}
-    return {"u_max": float("inf"), "x_max": float("inf")}
+    """The solver bounds of the settings: U_MAX and X_MAX for the constrained and nonlinear systems."""
+    if s["SYSTEM"] == "ltv":
+        return {"u_max": float("inf"), "x_max": float("inf")}
+    return {"u_max": s["U_MAX"], "x_max": s["X_MAX"]}
+
+
+def system_columns(s):
+    """The columns that name the settings' system in a results table."""
+    return {"system": s["SYSTEM"], **bounds(s), "gamma": s["GAMMA"] if s["SYSTEM"] == "nonlinear" else 0.0}
+
+
+def solve_opt(s, system):
+    """OPT of the settings' SYSTEM on the true data of ``system``."""
+    import mpc
+
+    if s["SYSTEM"] == "nonlinear":
+        import nonlinear_system
+
+        return nonlinear_system.solve_opt(system, s["GAMMA"], s["U_MAX"])
+    return mpc.solve_opt(system, **bounds(s))
+
+
+def run_online(s, system, predictions, progress):
+    """Online MPC of the settings' SYSTEM and BACKEND for ``noisy_predictions(system, k,
+    NOISE_TYPES, NOISE_STRENGTHS, <seeds>)``."""
+    import mpc
+
+    if s["SYSTEM"] == "nonlinear":
+        import nonlinear_system
+
+        seeds = s["SEEDS"] if "SEEDS" in s else s["NOISE_SEEDS"]
+        gamma_hat = nonlinear_system.predicted_gamma(s["GAMMA"], system.T, predictions.k, s["NOISE_TYPES"],
+                                                     s["NOISE_STRENGTHS"], seeds)
+        return nonlinear_system.run_nmpc(system, s["GAMMA"], predictions, gamma_hat, s["TERMINAL_COST"],
+                                         s["U_MAX"], progress)
+    return mpc.run_mpc(system, predictions, s["BACKEND"], progress=progress, terminal_cost=s["TERMINAL_COST"],
+                       **bounds(s))
 
 
 def _check_unique(name, values):

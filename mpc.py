@@ -255,11 +255,14 @@ def _rollout_inputs(system, u):
     return x, u
 
 
-def _published_terminal(system, predictions, x, u):
-    """Predicted terminal cost of the last solve at its predicted state x_{T|T-1}."""
+def published_terminal(system, predictions, x, u, drift=0.0):
+    """Predicted terminal cost of the last solve at its predicted state x_{T|T-1}.
+
+    ``drift [..., 2]``: a further term of the predicted last step (a nonlinear model's).
+    """
     d = unpack(predictions.offset(0)[..., -1, :])  # the solve at t = T - 1
     Ad, Bd, c = discretize(d["A"], d["B"], d["w"], system.variant)
-    x_T = (Ad @ x[..., -2, :, None])[..., 0] + (Bd @ u[..., -1, :, None])[..., 0] + c
+    x_T = (Ad @ x[..., -2, :, None])[..., 0] + (Bd @ u[..., -1, :, None])[..., 0] + c + drift
     e = x_T - d["xbarf"]
     return np.einsum("...i,...ij,...j->...", e, d["Qf"], e)
 
@@ -295,7 +298,7 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
         else:
             x, u, inaccurate, failed = _cvxpy_rollout(system, predictions.dense(), terminal, progress, backend,
                                                       u_max, x_max)
-        terminal = _published_terminal(system, predictions, x, u)
+        terminal = published_terminal(system, predictions, x, u)
     return Rollout(x=x, u=u, terminal_published=terminal, inaccurate_solves=inaccurate, failed_solves=failed)
 
 

@@ -28,11 +28,13 @@ HORIZON_RATIOS = (0.1, 0.5, 1.0)  # horizon k = int(ratio * T), ratio in (0, 1]
 EPISODE_LENGTHS = tuple(range(20, 201, 20))  # T, steps
 NOISE_SEEDS = (200,)  # noise seeds, one generator per episode (the paper used one)
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
-SYSTEM = "ltv"  # "ltv" (the paper's system) or "ltv-constrained" (with the bounds below)
-U_MAX = 0.5  # ltv-constrained: bound on |u_i| (inf disables); OPT's inputs reach 1.35 for system seed 100
+SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below) or "nonlinear" (GAMMA below)
+U_MAX = 0.5  # ltv-constrained, nonlinear: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (seed 100)
 X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
+GAMMA = 0.5  # nonlinear: strength of gamma * (sin x_2, sin x_1) in the dynamics (0: the LTV system)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
-BACKEND = "riccati"  # "riccati" (exact, batched, unconstrained), "cvxpy" (reference) or "dpp" (compiled CVXPY)
+BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
+# ltv-constrained: "dpp" or "cvxpy"; nonlinear: "ipopt" (CasADi)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -66,15 +68,14 @@ def main(argv=None):
             k = int(ratio * T)  # as published
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
                                                        s["NOISE_SEEDS"])
-            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
-                                  terminal_cost=s["TERMINAL_COST"], **experiment.bounds(s))
-            table = experiment.grid_table(mpc.evaluate(system, mpc.solve_opt(system, **experiment.bounds(s)), rollout),
+            rollout = experiment.run_online(s, system, predictions, bar)
+            table = experiment.grid_table(mpc.evaluate(system, experiment.solve_opt(s, system), rollout),
                                           noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
                                           seed=s["NOISE_SEEDS"])
             for position, (name, value) in enumerate([("horizon_ratio", ratio), ("episode_length", T),
                                                       ("horizon", k)]):
                 table.insert(2 + position, name, value)
-            table = experiment.add_columns(table, system=s["SYSTEM"], **experiment.bounds(s),
+            table = experiment.add_columns(table, **experiment.system_columns(s),
                                            system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
                                            backend=s["BACKEND"], terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=_pad(rollout.x.reshape(-1, T + 1, 2), max(lengths) + 1),

@@ -26,11 +26,13 @@ HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k 
 SEEDS = (200, 201, 202, 203, 204)  # noise seeds, one generator per episode
 EPISODE_LENGTH = 100  # T, steps
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
-SYSTEM = "ltv"  # "ltv" (the paper's system) or "ltv-constrained" (with the bounds below)
-U_MAX = 0.5  # ltv-constrained: bound on |u_i| (inf disables); OPT's inputs reach 1.35 for system seed 100
+SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below) or "nonlinear" (GAMMA below)
+U_MAX = 0.5  # ltv-constrained, nonlinear: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (seed 100)
 X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
+GAMMA = 0.5  # nonlinear: strength of gamma * (sin x_2, sin x_1) in the dynamics (0: the LTV system)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
-BACKEND = "riccati"  # "riccati" (exact, batched, unconstrained), "cvxpy" (reference) or "dpp" (compiled CVXPY)
+BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
+# ltv-constrained: "dpp" or "cvxpy"; nonlinear: "ipopt" (CasADi)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -50,20 +52,19 @@ def main(argv=None):
     with experiment.open_sweep(__file__, s, chunks) as sweep:
         pending = sweep.pending()
         system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
-        opt = mpc.solve_opt(system, **experiment.bounds(s))
+        opt = experiment.solve_opt(s, system)
         n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
         bar = tqdm(total=n_episodes * len(pending) * system.T, desc=f"{s['BACKEND']} solves", unit="solve",
                    disable=s["BACKEND"] == "riccati")
         for key in pending:
             k = chunks[key]
             predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
-            rollout = mpc.run_mpc(system, predictions, s["BACKEND"], progress=bar,
-                                  terminal_cost=s["TERMINAL_COST"], **experiment.bounds(s))
+            rollout = experiment.run_online(s, system, predictions, bar)
             table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                           noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
             table.insert(2, "horizon", k)
-            table = experiment.add_columns(table, episode_length=system.T, system=s["SYSTEM"],
-                                           **experiment.bounds(s), system_seed=s["SYSTEM_SEED"],
+            table = experiment.add_columns(table, episode_length=system.T, **experiment.system_columns(s),
+                                           system_seed=s["SYSTEM_SEED"],
                                            variant=s["VARIANT"], backend=s["BACKEND"],
                                            terminal_cost=s["TERMINAL_COST"])
             sweep.save(key, table, x=rollout.x.reshape(-1, system.T + 1, 2), u=rollout.u.reshape(-1, system.T, 2))

@@ -1,0 +1,196 @@
+"""The paper's system with a smooth nonlinearity, and its online MPC solved by CasADi and IPOPT.
+
+Model. With the data of ``ltv_system`` and a strength ``gamma``::
+
+    x_{t+1} = x_t + dt (A_t x_t + B_t u_t + w_t + gamma phi(x_t)),    phi(x) = (sin x_2, sin x_1)
+
+(variant "paper-text": ``x_{t+1} = A_t x_t + B_t u_t + w_t + gamma phi(x_t)``). ``phi`` is bounded
+and smooth, with Jacobian norm at most 1, and ``gamma = 0`` is exactly the LTV system. The cost is
+the LTV cost (``ltv_system.trajectory_cost``).
+
+Prediction errors: those of ``ltv_system`` (the 20 packed entries, drawn in the published order)
+plus an error on gamma at every predicted step, ``gamma_hat = gamma + eps U(-1, 1)``, drawn from a
+second generator ``default_rng([seed, 1])`` so that the draws of the LTV entries are unchanged.
+
+Solver. Every window is a nonlinear program; :class:`NlpWindow` builds one CasADi ``Opti`` problem
+per horizon k with the initial state and all predicted data as parameters (shorter end windows are
+padded with ``x+ = x`` steps, as in ``mpc.DppWindow``), and re-solves it with IPOPT, warm-started
+from the previous solve's plan shifted by one step. OPT is the full-horizon program with the true
+data, started from the LTV optimum. The status of every solve is counted.
+"""
+
+import numpy as np
+
+import ltv_system
+import mpc
+from ltv_system import discretize, unpack
+
+IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8}
+
+
+def phi(x):
+    """The nonlinearity ``(sin x_2, sin x_1)`` of states ``[..., 2]``."""
+    return np.sin(x[..., ::-1])
+
+
+def _gain(variant):
+    """How the continuous-time term enters the discrete step: dt for forward Euler, else 1."""
+    return ltv_system.DT if variant == "published" else 1.0
+
+
+def step(system, gamma, t, x, u):
+    """True next state of the nonlinear system."""
+    return ltv_system.step(system, t, x, u) + _gain(system.variant) * gamma * phi(x)
+
+
+def gamma_errors(T, k, seed):
+    """Unit-scale errors of the predicted gamma, ``[T, k]`` (zero where ``j >= n_t``)."""
+    used = np.arange(k)[None, :] < ltv_system.window_lengths(T, k)[:, None]
+    errors = np.zeros((T, k))
+    errors[used] = np.random.default_rng([seed, 1]).uniform(-1.0, 1.0, size=int(used.sum()))
+    return errors
+
+
+def predicted_gamma(gamma, T, k, noise_types, noise_strengths, seeds):
+    """Predicted gamma of every solve and step, ``[N, E, S, T, k]``, the batch of
+    ``ltv_system.noisy_predictions``: with errors for the "full" setting, exact otherwise."""
+    eps = ltv_system.check_noise_strength(noise_strengths).reshape(1, -1, 1, 1, 1)
+    full = np.array([noise_type == "full" for noise_type in noise_types], dtype=float).reshape(-1, 1, 1, 1, 1)
+    return gamma + full * eps * np.stack([gamma_errors(T, k, int(s)) for s in seeds])[None, None]
+
+
+class NlpWindow:
+    """The window program of horizon k in CasADi, built once and re-solved with IPOPT."""
+
+    def __init__(self, k, variant, u_max=np.inf):
+        import casadi as ca
+
+        self.k, self.variant = k, variant
+        opti = ca.Opti()
+        self.x = opti.variable(2, k + 1)
+        self.u = opti.variable(2, k)
+        self.x0 = opti.parameter(2)
+        self.A = opti.parameter(4, k)  # Ad row-major
+        self.B = opti.parameter(4, k)
+        self.c = opti.parameter(2, k)
+        self.q = opti.parameter(2, k)  # Q diagonal
+        self.r = opti.parameter(2, k)  # R diagonal
+        self.xbar = opti.parameter(2, k)
+        self.g = opti.parameter(1, k)  # gain * predicted gamma
+        self.P = opti.parameter(2, 2)
+        self.p = opti.parameter(2)
+        x, u = self.x, self.u
+        opti.subject_to(x[:, 0] == self.x0)
+        cost = 0
+        for j in range(k):
+            A = ca.reshape(self.A[:, j], 2, 2).T
+            B = ca.reshape(self.B[:, j], 2, 2).T
+            nonlinear = ca.vertcat(ca.sin(x[1, j]), ca.sin(x[0, j]))
+            opti.subject_to(x[:, j + 1] == A @ x[:, j] + B @ u[:, j] + self.c[:, j] + self.g[j] * nonlinear)
+            e = x[:, j] - self.xbar[:, j]
+            cost += ca.sum1(self.q[:, j] * e ** 2) + ca.sum1(self.r[:, j] * u[:, j] ** 2)
+        cost += ca.bilin(self.P, x[:, k], x[:, k]) + 2 * ca.dot(self.p, x[:, k])
+        if np.isfinite(u_max):
+            opti.subject_to(opti.bounded(-u_max, ca.vec(u), u_max))
+        opti.minimize(cost)
+        opti.solver("ipopt", {"print_time": False}, IPOPT_OPTIONS)
+        self.opti = opti
+        self.plan = None
+
+    def solve(self, data, gamma_hat, x0, terminal, initial=None):
+        """Plan ``(x [n+1, 2], u [n, 2])`` and IPOPT's status for packed ``data [n, 20]`` and the
+        predicted gamma ``[n]``; warm-started from ``initial`` or the previous plan shifted."""
+        n = data.shape[0]
+        d = unpack(data)
+        Ad, Bd, c = discretize(d["A"], d["B"], d["w"], self.variant)
+        pad = self.k - n
+        opti = self.opti
+        opti.set_value(self.x0, x0)
+        opti.set_value(self.A, np.concatenate([Ad.reshape(n, 4), np.tile([1.0, 0.0, 0.0, 1.0], (pad, 1))]).T)
+        opti.set_value(self.B, np.concatenate([Bd.reshape(n, 4), np.zeros((pad, 4))]).T)
+        opti.set_value(self.c, np.concatenate([c, np.zeros((pad, 2))]).T)
+        opti.set_value(self.q, np.concatenate([np.diagonal(d["Q"], axis1=1, axis2=2), np.zeros((pad, 2))]).T)
+        opti.set_value(self.r, np.concatenate([np.diagonal(d["R"], axis1=1, axis2=2), np.ones((pad, 2))]).T)
+        opti.set_value(self.xbar, np.concatenate([d["xbar"], np.zeros((pad, 2))]).T)
+        opti.set_value(self.g, np.concatenate([_gain(self.variant) * np.asarray(gamma_hat), np.zeros(pad)])[None, :])
+        opti.set_value(self.P, 0.5 * (terminal[0] + terminal[0].T))
+        opti.set_value(self.p, terminal[1])
+        if initial is None and self.plan is not None:  # shift the previous plan by one step
+            px, pu = self.plan
+            initial = (np.concatenate([px[1:], px[-1:]]), np.concatenate([pu[1:], pu[-1:]]))
+        if initial is not None:
+            opti.set_initial(self.x, initial[0].T)
+            opti.set_initial(self.u, initial[1].T)
+        try:
+            solution = opti.solve()
+            x, u = np.asarray(solution.value(self.x)).T, np.asarray(solution.value(self.u)).T
+        except RuntimeError:  # IPOPT did not converge: no plan
+            x, u = np.full((self.k + 1, 2), np.nan), np.full((self.k, 2), np.nan)
+        status = opti.stats()["return_status"]
+        self.plan = (x, u) if np.all(np.isfinite(u)) else None
+        return x[: n + 1], u[:n], status
+
+
+def solve_opt(system, gamma, u_max=np.inf):
+    """OPT of the nonlinear system: the full-horizon program with the true data, started from the
+    LTV optimum (the Riccati solution, or the constrained one with ``u_max``)."""
+    linear = mpc.solve_opt(system, u_max=u_max)
+    window = NlpWindow(system.T, system.variant, u_max)
+    end = (system.Q[-1], -system.Q[-1] @ system.xbar[-1])
+    _, u, status = window.solve(ltv_system.packed_data(system), np.full(system.T, gamma), np.zeros(2), end,
+                                initial=(linear.x, linear.u))
+    x = np.zeros((system.T + 1, 2))
+    for t in range(system.T):
+        x[t + 1] = step(system, gamma, t, x[t], u[t])
+    return mpc.Opt(K=None, kff=None, P=None, p=None, x=x, u=u,
+                   cost=float(ltv_system.trajectory_cost(system, x, u)), status=status)
+
+
+def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_max=np.inf, progress=False):
+    """Online nonlinear MPC on the true nonlinear system, one episode per batch index.
+
+    ``predictions`` (``ltv_system.Predictions``) and ``gamma_hat [..., T, k]`` share the batch
+    shape. A solve without a plan applies u = 0 and counts in ``failed_solves``; one that IPOPT
+    reports as only acceptable counts in ``inaccurate_solves``.
+    """
+    from tqdm import tqdm
+
+    if terminal_cost == "oracle":
+        raise ValueError("terminal_cost 'oracle' is defined for the LTV system only")
+    T, k = predictions.T, predictions.k
+    batch = predictions.batch_shape
+    gamma_hat = np.broadcast_to(gamma_hat, batch + (T, k)).reshape(-1, T, k)
+    predicted = predictions.dense().reshape(-1, T, k, ltv_system.N_PACKED)
+    P_end, p_end = mpc.terminal_values(predictions, system.variant, terminal_cost)
+    P_end = np.broadcast_to(P_end, batch + (T, 2, 2)).reshape(-1, T, 2, 2)
+    p_end = np.broadcast_to(p_end, batch + (T, 2)).reshape(-1, T, 2)
+    n = ltv_system.window_lengths(T, k)
+    B = predicted.shape[0]
+    x, u = np.zeros((B, T + 1, 2)), np.zeros((B, T, 2))
+    inaccurate, failed = np.zeros(B, dtype=int), np.zeros(B, dtype=int)
+    window = NlpWindow(k, system.variant, u_max)
+    own_bar = not hasattr(progress, "update")
+    bar = tqdm(total=B * T, desc="ipopt solves", unit="solve", disable=not progress) if own_bar else progress
+    with np.errstate(over="ignore", invalid="ignore"):
+        for b in range(B):
+            window.plan = None
+            for t in range(T):
+                if np.all(np.isfinite(x[b, t])) and np.abs(x[b, t]).max() < 1e6:
+                    _, plan, status = window.solve(predicted[b, t, : n[t]], gamma_hat[b, t, : n[t]], x[b, t],
+                                                   (P_end[b, t], p_end[b, t]))
+                    inaccurate[b] += status == "Solved_To_Acceptable_Level"
+                    if np.all(np.isfinite(plan[0])):
+                        u[b, t] = plan[0]
+                    else:
+                        u[b, t], failed[b] = 0.0, failed[b] + 1
+                else:
+                    u[b, t] = np.nan
+                x[b, t + 1] = step(system, gamma, t, x[b, t], u[b, t])
+                bar.update()
+        x, u = x.reshape(batch + (T + 1, 2)), u.reshape(batch + (T, 2))
+        drift = _gain(system.variant) * gamma_hat[:, -1, 0].reshape(batch)[..., None] * phi(x[..., -2, :])
+        terminal = mpc.published_terminal(system, predictions, x, u, drift)
+    if own_bar:
+        bar.close()
+    return mpc.Rollout(x=x, u=u, terminal_published=terminal,
+                       inaccurate_solves=inaccurate.reshape(batch), failed_solves=failed.reshape(batch))

@@ -1,0 +1,61 @@
+"""The nonlinear system and its CasADi/IPOPT online MPC."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import ltv_system as ls
+import mpc
+import nonlinear_system as nl
+
+
+def test_gamma_zero_is_the_ltv_system_and_its_solver_equals_riccati():
+    system = ls.make_system(25, 100)
+    x, u = np.array([0.3, -0.4]), np.array([0.2, 0.1])
+    np.testing.assert_array_equal(nl.step(system, 0.0, 4, x, u), ls.step(system, 4, x, u))
+    predictions = ls.noisy_predictions(system, 6, ("disturbance", "full"), (0.0, 0.1), (200,))
+    rollout = nl.run_nmpc(system, 0.0, predictions, gamma_hat=0.0)  # the LTV data errors, gamma predicted exactly
+    assert np.abs(rollout.u - mpc.run_mpc(system, predictions).u).max() <= 1e-5
+    # With errors on the predicted gamma the nonlinear controller differs, as it should.
+    gamma_hat = nl.predicted_gamma(0.0, 25, 6, ("disturbance", "full"), (0.0, 0.1), (200,))
+    assert np.abs(nl.run_nmpc(system, 0.0, predictions, gamma_hat).u[1, 1] - rollout.u[1, 1]).max() > 1e-4
+    opt = nl.solve_opt(system, 0.0)
+    assert opt.status == "Solve_Succeeded" and opt.cost == pytest.approx(mpc.solve_opt(system).cost, rel=1e-9)
+
+
+def test_dynamics_add_the_scaled_nonlinearity():
+    system = ls.make_system(5)
+    x, u = np.array([0.3, -0.4]), np.array([0.2, 0.1])
+    expected = ls.step(system, 2, x, u) + 0.1 * 0.7 * np.array([np.sin(-0.4), np.sin(0.3)])
+    np.testing.assert_allclose(nl.step(system, 0.7, 2, x, u), expected)
+
+
+def test_gamma_errors_only_in_the_full_setting_and_leave_ltv_draws_alone():
+    gamma_hat = nl.predicted_gamma(0.5, 10, 3, ("disturbance", "full"), (0.0, 0.2), (7,))
+    assert gamma_hat.shape == (2, 2, 1, 10, 3)
+    assert np.all(gamma_hat[0] == 0.5) and np.all(gamma_hat[1, 0] == 0.5)
+    assert 0 < np.abs(gamma_hat[1, 1] - 0.5).max() <= 0.2
+    np.testing.assert_array_equal(ls.prediction_errors("full", 10, 3, 7), ls.prediction_errors("full", 10, 3, 7))
+
+
+def test_regret_is_nonnegative_and_bounds_hold():
+    system = ls.make_system(20, 100)
+    predictions = ls.noisy_predictions(system, 5, ("full",), (0.0, 0.1), (200, 201))
+    gamma_hat = nl.predicted_gamma(1.0, 20, 5, ("full",), (0.0, 0.1), (200, 201))
+    opt = nl.solve_opt(system, 1.0, u_max=0.5)
+    rollout = nl.run_nmpc(system, 1.0, predictions, gamma_hat, u_max=0.5)
+    m = mpc.evaluate(system, opt, rollout)
+    assert np.abs(rollout.u).max() <= 0.5 + 1e-7 and np.all(m["failed_solves"] == 0)
+    assert np.all(m["regret"] >= -1e-6)
+
+
+def test_nonlinear_sweep_end_to_end(tmp_path):
+    from test_scripts import run
+
+    run("run_ltv_with_param_noise.py", "--system=nonlinear", "--backend=ipopt", "--gamma=0.8", "--noise_strengths=0.1",
+        "--horizons=3", "--seeds=200", "--episode_length=10", f"--out_dir={tmp_path}")
+    table = pd.read_csv(tmp_path / "results.csv")
+    assert (table["system"] == "nonlinear").all() and (table["gamma"] == 0.8).all()
+    assert (table["failed_solves"] == 0).all() and (table["regret"] >= -1e-6).all()
+    refused = run("run_ltv_with_param_noise.py", "--system=nonlinear", f"--out_dir={tmp_path}/x", check=False)
+    assert refused.returncode == 2 and "needs --backend=ipopt" in refused.stderr
