@@ -7,7 +7,8 @@ over ``n = min(t + k, T) - t`` steps with predicted data (``ltv_system`` packed 
     s.t. x_{j+1} = Ad_j x_j + Bd_j u_j + c_j,   x_0 = x_t,
 
 where ``Qf, xbarf`` are the terminal entries of the last predicted step (the paper's "myopic"
-terminal cost: a predicted stage-cost matrix). Its first input is applied to the TRUE dynamics.
+terminal cost: a predicted stage-cost matrix; :func:`terminal_values` also gives none, an LQR
+cost and the true cost-to-go). Its first input is applied to the TRUE dynamics.
 
 Backend "riccati" (default). The problem is an unconstrained strictly convex LQ problem, so its
 minimiser is affine in the state, ``u_0 = -K x_t - kff``, from the backward recursion with the
@@ -30,8 +31,8 @@ take box constraints on the inputs and states (the constrained LTV system).
 OPT (clairvoyant) is the full-horizon recursion with the true data; its gains give the
 clairvoyant optimal action from any state, which defines the paper's per-step error.
 
-Shapes: predicted windows ``[..., T, k, 20]`` (``ltv_system.Predictions``); gains ``K [..., T, 2, 2]``, ``kff [..., T, 2]``;
-trajectories ``x [..., T+1, 2]``, ``u [..., T, 2]``.
+Shapes: predicted windows ``[..., T, k, 20]`` (``ltv_system.Predictions``); gains
+``K [..., T, 2, 2]``, ``kff [..., T, 2]``; trajectories ``x [..., T+1, 2]``, ``u [..., T, 2]``.
 """
 
 from dataclasses import dataclass
