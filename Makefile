@@ -16,6 +16,8 @@ data: .venv/installed
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=dare --out_dir=data/regret_curve_dare
 	$(PYTHON) run_ltv_with_nn_predictions.py
 	$(PYTHON) run_perturbation_analysis.py
+	$(PYTHON) run_regret_vs_system.py
+	$(PYTHON) run_regret_vs_system.py --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=data/regret_vs_gamma
 
 figures: data
 	$(PYTHON) plot_dynamic_regret.py

@@ -339,6 +339,11 @@ def grid_table(metrics, **axes):
     return pd.DataFrame(columns)
 
 
+def concat(tables):
+    """Tables of rows, one after the other."""
+    return pd.concat(tables, ignore_index=True)
+
+
 def add_columns(table, **constant_columns):
     """``table`` with columns that hold the same value in every row appended."""
     return table.assign(**constant_columns)

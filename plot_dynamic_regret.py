@@ -9,6 +9,8 @@ published terminal-cost accounting):
 - ``regret_curve_<setting>_<accounting>``: regret against episode length T from
   run_ltv_dynamic_regret_curve_analysis.py, one panel per (eps, horizon ratio), log axes shared
   along each row, the line y = T for reference, values <= 0 drawn as marked magnitudes;
+- ``regret_vs_u_max_<accounting>``, ``regret_vs_gamma_<accounting>``: regret against the input
+  bound and the nonlinearity from run_regret_vs_system.py, one line per (eps, k);
 - ``nn_regret_heatmap_<accounting>``: regret of MPC with the network's predictions from
   run_ltv_with_nn_predictions.py, training steps by horizon, diverged episodes hatched;
   ``nn_training_error``: MAE and MSE of the network against training steps (log-log).
@@ -33,6 +35,7 @@ import plotting
 PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
 REGRET_CURVE_DIR = "data/regret_curve"  # written by run_ltv_dynamic_regret_curve_analysis.py
 NN_PREDICTION_DIR = "data/nn_prediction"  # written by run_ltv_with_nn_predictions.py
+SYSTEM_SWEEP_DIRS = ("data/regret_vs_u_max", "data/regret_vs_gamma")  # written by run_regret_vs_system.py
 FIGURE_DIR = "figures"  # output folder for the figures
 ACCOUNTINGS = ("regret", "regret_published")  # which regret columns to plot
 # -----------------------------------------------------------------------------------------------
@@ -40,6 +43,7 @@ ACCOUNTINGS = ("regret", "regret_published")  # which regret columns to plot
 GRID_COLUMNS = ("noise_type", "noise_strength", "horizon", "seed", "diverged")
 CURVE_COLUMNS = ("noise_type", "noise_strength", "horizon_ratio", "episode_length", "seed", "diverged")
 NN_COLUMNS = ("train_steps", "horizon", "mae", "mse", "diverged")
+SWEEP_COLUMNS = ("swept", "value", "noise_type", "noise_strength", "horizon", "seed", "diverged")
 TITLES = {"regret": "regret (true cost)", "regret_published": "regret_published (published terminal accounting)"}
 
 
@@ -146,11 +150,36 @@ def plot_nn_training(folder, figure_dir):
     plotting.save(fig, figure_dir, "nn_training_error")
 
 
+def plot_system_sweep(table, accounting, figure_dir):
+    swept = table["swept"].iloc[0]
+    values = sorted(table["value"].unique())
+    position = {v: i for i, v in enumerate(values)}  # categorical axis: inf is a value like the others
+    stats = plotting.seed_stats(table, ["noise_type", "noise_strength", "horizon", "value"], accounting)
+    noise_types = sorted(table["noise_type"].unique())
+    fig, axes = plt.subplots(1, len(noise_types), figsize=(6.5 * len(noise_types), 4.8), sharey=True,
+                             squeeze=False, constrained_layout=True)
+    for ax, noise_type in zip(axes[0], noise_types):
+        for (eps, k), rows in stats.loc[noise_type].groupby(level=["noise_strength", "horizon"]):
+            x = [position[v] for v in rows.index.get_level_values("value")]
+            plotting.log_curve(ax, x, rows["mean"], label=f"eps = {eps}, k = {k}")
+        ax.set_xticks(range(len(values)), [f"{v:g}" for v in values])
+        ax.set_xlabel(swept)
+        ax.set_title(f"prediction errors: {noise_type}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0, 0].set_ylabel(f"{accounting} (mean over seeds)")
+    system = "ltv-constrained (|u| <= U_MAX)" if swept == "U_MAX" else "nonlinear (GAMMA phi(x))"
+    fig.suptitle(f"{TITLES[accounting]} against {swept}: {system}; OPT of the same system")
+    plotting.save(fig, figure_dir, f"regret_vs_{swept.lower()}_{accounting}")
+
+
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     sources = [(s["PARAM_NOISE_DIR"], "run_ltv_with_param_noise.py", GRID_COLUMNS, plot_heatmaps),
                (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", CURVE_COLUMNS, plot_curves),
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", NN_COLUMNS, plot_nn)]
+    sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` (see the Makefile for its settings)",
+                 SWEEP_COLUMNS, plot_system_sweep) for folder in s["SYSTEM_SWEEP_DIRS"]]
     plotted = 0
     for folder, producer, columns, plot in sources:
         path = Path(folder) / "results.csv"

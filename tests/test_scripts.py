@@ -225,3 +225,26 @@ def test_constrained_sweep_records_its_system_and_solver_counts(tmp_path):
     assert (table["failed_solves"] == 10).all() and (table["opt_status"] == "infeasible").all()
     refused = run(*args[:2], f"--out_dir={tmp_path}/refused", check=False)
     assert refused.returncode == 2 and "needs --backend=dpp" in refused.stderr
+
+
+def test_regret_against_u_max_and_gamma(tmp_path):
+    common = ["--noise_strengths=0,0.1", "--horizons=3", "--seeds=200", "--episode_length=12"]
+    run("run_regret_vs_system.py", "--values=0.3,inf", *common, f"--out_dir={tmp_path}/u")
+    run("run_regret_vs_system.py", "--swept=GAMMA", "--values=0,0.5", *common, f"--out_dir={tmp_path}/g")
+    run("run_ltv_with_param_noise.py", *common, f"--out_dir={tmp_path}/ltv")
+    ltv = pd.read_csv(tmp_path / "ltv/results.csv").set_index(["noise_type", "noise_strength", "seed"])["regret"]
+    for folder, unconstrained in (("u", float("inf")), ("g", 0.0)):
+        table = pd.read_csv(tmp_path / folder / "results.csv")
+        assert len(table) == 2 * 2 * 2 and (table["failed_solves"] == 0).all()
+        same = table[table["value"] == unconstrained]
+        if folder == "g":  # gamma = 0 is the LTV system, but the full setting predicts gamma with error
+            same = same[(same["noise_type"] == "disturbance") | (same["noise_strength"] == 0.0)]
+        same = same.set_index(["noise_type", "noise_strength", "seed"])["regret"]
+        np.testing.assert_allclose(same.sort_index(), ltv.loc[same.index].sort_index(), atol=1e-5)
+    run("plot_dynamic_regret.py", f"--param_noise_dir={tmp_path}/none", f"--regret_curve_dir={tmp_path}/none",
+        f"--nn_prediction_dir={tmp_path}/none", f"--system_sweep_dirs={tmp_path}/u,{tmp_path}/g",
+        f"--figure_dir={tmp_path}/fig")
+    assert {"regret_vs_u_max_regret.png", "regret_vs_gamma_regret_published.pdf"} <= {p.name for p in (tmp_path / "fig").iterdir()}
+    for arg, constant in (("--values=-1,0.5", "VALUES"), ("--swept=R_MAX", "SWEPT")):
+        refused = run("run_regret_vs_system.py", arg, f"--out_dir={tmp_path}/bad", check=False)
+        assert refused.returncode == 2 and constant in refused.stderr and not (tmp_path / "bad").exists()

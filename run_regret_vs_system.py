@@ -1,0 +1,101 @@
+"""Regret against a constant of the system: the input bound U_MAX or the nonlinearity GAMMA.
+
+For every value of the swept constant, online MPC on the corresponding system (ltv-constrained
+with the DPP backend for U_MAX, nonlinear with IPOPT for GAMMA; U_MAX = inf is the paper's LTV
+system through the same solver, GAMMA = 0 likewise) for every noise setting, strength, horizon
+and seed, with OPT of the same system.
+
+    python run_regret_vs_system.py                       # U_MAX
+    python run_regret_vs_system.py --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=data/regret_vs_gamma
+    python run_regret_vs_system.py --values=0.5,inf --horizons=10 --noise_strengths=0.1 --out_dir=/tmp/vs
+
+Writes into OUT_DIR: results.csv (one row per episode, with ``swept, value``), trajectories.npz,
+settings.json; resumable per value like the other sweeps.
+"""
+
+import numpy as np
+from tqdm import tqdm
+
+import experiment
+import ltv_system
+import mpc
+
+# -----------------------------------------------------------------------------------------------
+SWEPT = "U_MAX"  # the constant swept: "U_MAX" (ltv-constrained, dpp) or "GAMMA" (nonlinear, ipopt)
+VALUES = (0.25, 0.5, 1.0, 2.0, float("inf"))  # its values (U_MAX > 0, inf allowed; GAMMA finite)
+NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
+NOISE_STRENGTHS = (0.0, 0.1)  # eps: errors are eps * U(-1, 1)
+HORIZONS = (10, 30)  # prediction horizons k, in steps
+SEEDS = (200,)  # noise seeds, one generator per episode
+U_MAX = float("inf")  # the input bound of the GAMMA sweep (inf: none)
+EPISODE_LENGTH = 100  # T, steps
+SYSTEM_SEED = 100  # seed of the disturbance w of the true system
+VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
+TERMINAL_COST = "myopic"  # "myopic" (published), "zero" or "dare": see mpc.terminal_values
+OUT_DIR = "data/regret_vs_u_max"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
+# -----------------------------------------------------------------------------------------------
+
+SYSTEMS = {"U_MAX": ("ltv-constrained", "dpp"), "GAMMA": ("nonlinear", "ipopt")}
+
+
+def settings_for(s, value):
+    """The system settings (as the grid script takes them) of one value of the swept constant."""
+    system, backend = SYSTEMS[s["SWEPT"]]
+    return {**s, "SYSTEM": system, "BACKEND": backend, "X_MAX": float("inf"),
+            "U_MAX": value if s["SWEPT"] == "U_MAX" else s["U_MAX"],
+            "GAMMA": value if s["SWEPT"] == "GAMMA" else 0.0}
+
+
+def validate(s):
+    experiment.check_choices("SWEPT", s["SWEPT"], tuple(SYSTEMS))
+    experiment.check_shared(s)
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    experiment.check_choices("TERMINAL_COST", s["TERMINAL_COST"], ("myopic", "zero", "dare"))
+    if s["SWEPT"] == "U_MAX":
+        experiment.check_numbers("VALUES", s["VALUES"], 1e-9, float("inf"))
+    else:
+        experiment.check_numbers("VALUES", s["VALUES"], -float("inf"), float("inf"))
+        if not all(np.isfinite(s["VALUES"])):
+            raise experiment.ConfigError(f"VALUES: GAMMA values must be finite, got {s['VALUES']}")
+    for value in s["VALUES"]:
+        experiment.check_system(settings_for(s, value))
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    chunks = {f"value_{i:03d}": value for i, value in enumerate(s["VALUES"])}
+    with experiment.open_sweep(__file__, s, chunks) as sweep:
+        pending = sweep.pending()
+        system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+        per_value = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"]) * len(s["HORIZONS"])
+        bar = tqdm(total=per_value * len(pending) * system.T, desc="solves", unit="solve")
+        for key in pending:
+            value_settings = settings_for(s, chunks[key])
+            opt = experiment.solve_opt(value_settings, system)
+            tables, xs, us = [], [], []
+            for k in s["HORIZONS"]:
+                predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
+                                                           s["SEEDS"])
+                rollout = experiment.run_online(value_settings, system, predictions, bar)
+                table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
+                                              noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
+                table.insert(0, "value", chunks[key])
+                table.insert(0, "swept", s["SWEPT"])
+                table.insert(4, "horizon", k)
+                tables.append(table)
+                xs.append(rollout.x.reshape(-1, system.T + 1, 2))
+                us.append(rollout.u.reshape(-1, system.T, 2))
+            table = experiment.add_columns(experiment.concat(tables), episode_length=system.T,
+                                           **experiment.system_columns(value_settings),
+                                           system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
+                                           terminal_cost=s["TERMINAL_COST"])
+            sweep.save(key, table, x=np.concatenate(xs), u=np.concatenate(us))
+        bar.close()
+        table = sweep.finish()
+    print(experiment.summary(sweep, table, started))
+
+
+if __name__ == "__main__":
+    main()
