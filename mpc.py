@@ -450,6 +450,43 @@ class DppWindow:
         return x[: n + 1], u[:n], status
 
 
+def receding_horizon(n_episodes, T, plan, step, progress, desc):
+    """The online loop of the solver backends that plan one window at a time.
+
+    At every step t of every episode b, ``plan(b, t, x_t)`` returns the window's inputs
+    ``[n, 2]`` (NaN without a solution) and whether the solver called them inaccurate; the first
+    input goes to the true ``step(t, x_t, u_t)``. A solve without a plan applies u = 0 and counts
+    as failed; once a state is not finite or beyond 1e6 (diverged) the episode's inputs are NaN.
+    ``progress``: True for a progress bar, or a tqdm bar to advance. Returns ``x [B, T+1, 2]``,
+    ``u [B, T, 2]`` and the counts of inaccurate and failed solves ``[B]``.
+    """
+    x = np.zeros((n_episodes, T + 1, 2))
+    u = np.zeros((n_episodes, T, 2))
+    inaccurate = np.zeros(n_episodes, dtype=int)
+    failed = np.zeros(n_episodes, dtype=int)
+    own_bar = not hasattr(progress, "update")
+    bar = tqdm(total=n_episodes * T, desc=desc, unit="solve", disable=not progress) if own_bar else progress
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            for b in range(n_episodes):
+                for t in range(T):
+                    if np.all(np.isfinite(x[b, t])) and np.abs(x[b, t]).max() < 1e6:
+                        u_plan, is_inaccurate = plan(b, t, x[b, t])
+                        inaccurate[b] += is_inaccurate
+                        if np.all(np.isfinite(u_plan[0])):
+                            u[b, t] = u_plan[0]
+                        else:
+                            u[b, t], failed[b] = 0.0, failed[b] + 1
+                    else:
+                        u[b, t] = np.nan
+                    x[b, t + 1] = step(t, x[b, t], u[b, t])
+                    bar.update()
+    finally:
+        if own_bar:
+            bar.close()
+    return x, u, inaccurate, failed
+
+
 def _cvxpy_rollout(system, predicted, terminal, progress, backend="cvxpy", u_max=np.inf, x_max=np.inf):
     """Receding horizon with one CVXPY solve per step; a failed solve applies u = 0 and is counted."""
     T, k = predicted.shape[-3], predicted.shape[-2]
@@ -460,33 +497,16 @@ def _cvxpy_rollout(system, predicted, terminal, progress, backend="cvxpy", u_max
     p_end = np.broadcast_to(terminal[1], lead + (T, 2)).reshape(-1, T, 2)
     if backend == "dpp":
         window = DppWindow(k, u_max, x_max)
-        solve = window.solve
+        solve_window = window.solve
     else:
-        def solve(data, x0, variant, end):
+        def solve_window(data, x0, variant, end):
             return cvxpy_window(data, x0, variant, end, u_max, x_max)
-    x = np.zeros((flat.shape[0], T + 1, 2))
-    u = np.zeros((flat.shape[0], T, 2))
-    inaccurate = np.zeros(flat.shape[0], dtype=int)
-    failed = np.zeros(flat.shape[0], dtype=int)
-    own_bar = not hasattr(progress, "update")
-    bar = tqdm(total=flat.shape[0] * T, desc=f"{backend} solves", unit="solve", disable=not progress) if own_bar \
-        else progress
-    try:
-        for b in range(flat.shape[0]):
-            for t in range(T):
-                if np.all(np.isfinite(x[b, t])):
-                    _, plan, status = solve(flat[b, t, :n[t]], x[b, t], system.variant, (P_end[b, t], p_end[b, t]))
-                    inaccurate[b] += status == "optimal_inaccurate"
-                    if np.all(np.isfinite(plan[0])):
-                        u[b, t] = plan[0]
-                    else:
-                        u[b, t], failed[b] = 0.0, failed[b] + 1
-                else:
-                    u[b, t] = np.nan
-                x[b, t + 1] = ltv_system.step(system, t, x[b, t], u[b, t])
-                bar.update()
-    finally:
-        if own_bar:
-            bar.close()
+
+    def plan(b, t, x_t):
+        _, u_plan, status = solve_window(flat[b, t, :n[t]], x_t, system.variant, (P_end[b, t], p_end[b, t]))
+        return u_plan, status == "optimal_inaccurate"
+
+    x, u, inaccurate, failed = receding_horizon(flat.shape[0], T, plan, lambda t, x_t, u_t: ltv_system.step(
+        system, t, x_t, u_t), progress, f"{backend} solves")
     return (x.reshape(lead + (T + 1, 2)), u.reshape(lead + (T, 2)), inaccurate.reshape(lead),
             failed.reshape(lead))

@@ -153,8 +153,6 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
     shape. A solve without a plan applies u = 0 and counts in ``failed_solves``; one that IPOPT
     reports as only acceptable counts in ``inaccurate_solves``.
     """
-    from tqdm import tqdm
-
     if terminal_cost == "oracle":
         raise ValueError("terminal_cost 'oracle' is defined for the LTV system only")
     T, k = predictions.T, predictions.k
@@ -165,32 +163,20 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
     P_end = np.broadcast_to(P_end, batch + (T, 2, 2)).reshape(-1, T, 2, 2)
     p_end = np.broadcast_to(p_end, batch + (T, 2)).reshape(-1, T, 2)
     n = ltv_system.window_lengths(T, k)
-    B = predicted.shape[0]
-    x, u = np.zeros((B, T + 1, 2)), np.zeros((B, T, 2))
-    inaccurate, failed = np.zeros(B, dtype=int), np.zeros(B, dtype=int)
     window = NlpWindow(k, system.variant, u_max)
-    own_bar = not hasattr(progress, "update")
-    bar = tqdm(total=B * T, desc="ipopt solves", unit="solve", disable=not progress) if own_bar else progress
+
+    def plan(b, t, x_t):
+        if t == 0:
+            window.plan = None  # a new episode: nothing to warm-start from
+        _, u_plan, status = window.solve(predicted[b, t, : n[t]], gamma_hat[b, t, : n[t]], x_t,
+                                         (P_end[b, t], p_end[b, t]))
+        return u_plan, status == "Solved_To_Acceptable_Level"
+
+    x, u, inaccurate, failed = mpc.receding_horizon(
+        predicted.shape[0], T, plan, lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t), progress, "ipopt solves")
     with np.errstate(over="ignore", invalid="ignore"):
-        for b in range(B):
-            window.plan = None
-            for t in range(T):
-                if np.all(np.isfinite(x[b, t])) and np.abs(x[b, t]).max() < 1e6:
-                    _, plan, status = window.solve(predicted[b, t, : n[t]], gamma_hat[b, t, : n[t]], x[b, t],
-                                                   (P_end[b, t], p_end[b, t]))
-                    inaccurate[b] += status == "Solved_To_Acceptable_Level"
-                    if np.all(np.isfinite(plan[0])):
-                        u[b, t] = plan[0]
-                    else:
-                        u[b, t], failed[b] = 0.0, failed[b] + 1
-                else:
-                    u[b, t] = np.nan
-                x[b, t + 1] = step(system, gamma, t, x[b, t], u[b, t])
-                bar.update()
         x, u = x.reshape(batch + (T + 1, 2)), u.reshape(batch + (T, 2))
         drift = _gain(system.variant) * gamma_hat[:, -1, 0].reshape(batch)[..., None] * phi(x[..., -2, :])
         terminal = mpc.published_terminal(system, predictions, x, u, drift)
-    if own_bar:
-        bar.close()
     return mpc.Rollout(x=x, u=u, terminal_published=terminal,
                        inaccurate_solves=inaccurate.reshape(batch), failed_solves=failed.reshape(batch))
