@@ -1,7 +1,7 @@
 # `make figures` sets up .venv and regenerates every result and figure; `make test` runs the tests.
 PYTHON := .venv/bin/python
 
-.PHONY: figures data test benchmark clean
+.PHONY: figures data systems test benchmark clean
 
 .venv/installed: requirements.txt
 	python3 -m venv .venv
@@ -23,6 +23,16 @@ figures: data
 	$(PYTHON) plot_dynamic_regret.py
 	$(PYTHON) plot_per_step_error.py
 	$(PYTHON) plot_perturbation_analysis.py
+
+# The grid and curve studies of the constrained, nonlinear and pendulum systems (about 80 minutes).
+systems: .venv/installed
+	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=dpp --out_dir=data/param_noise_constrained
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=dpp --out_dir=data/regret_curve_constrained
+	$(PYTHON) run_ltv_with_param_noise.py --system=nonlinear --backend=ipopt --out_dir=data/param_noise_nonlinear
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=nonlinear --backend=ipopt --out_dir=data/regret_curve_nonlinear
+	$(PYTHON) run_ltv_with_param_noise.py --system=pendulum --backend=ipopt --out_dir=data/param_noise_pendulum
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=pendulum --backend=ipopt --out_dir=data/regret_curve_pendulum
+	$(PYTHON) plot_dynamic_regret.py
 
 test: .venv/installed
 	$(PYTHON) -m pytest

@@ -184,7 +184,7 @@ def check_shared(s):
 
 # The systems a grid or curve script can run, and the backends that solve each.
 SYSTEM_BACKENDS = {"ltv": ("riccati", "cvxpy", "dpp"), "ltv-constrained": ("dpp", "cvxpy"),
-                   "nonlinear": ("ipopt",)}
+                   "nonlinear": ("ipopt",), "pendulum": ("ipopt",)}
 SYSTEMS = tuple(SYSTEM_BACKENDS)
 BACKENDS = ("riccati", "cvxpy", "dpp", "ipopt")
 
@@ -201,12 +201,40 @@ def check_system(s):
         why = " (the riccati backend solves unconstrained problems only)" if s["BACKEND"] == "riccati" else ""
         raise ConfigError(f"BACKEND: {s['BACKEND']!r} cannot solve SYSTEM {s['SYSTEM']!r}{why}; it needs "
                           + " or ".join(f"--backend={b}" for b in SYSTEM_BACKENDS[s["SYSTEM"]]))
-    if s["SYSTEM"] == "nonlinear" and not math.isinf(s["X_MAX"]):
-        raise ConfigError("X_MAX: the nonlinear system takes input bounds only (X_MAX must be inf)")
+    if s["SYSTEM"] in ("nonlinear", "pendulum") and not math.isinf(s["X_MAX"]):
+        raise ConfigError(f"X_MAX: the {s['SYSTEM']} system takes input bounds only (X_MAX must be inf)")
+    if s.get("TERMINAL_COST") == "oracle" and s["SYSTEM"] != "ltv":
+        raise ConfigError(f"TERMINAL_COST: 'oracle' (the exact cost-to-go of the unconstrained LTV problem) "
+                          f"is not defined for SYSTEM {s['SYSTEM']!r}; use myopic, zero or dare")
+    if s["SYSTEM"] == "pendulum" and s["VARIANT"] != "published":
+        raise ConfigError("VARIANT: the pendulum is a continuous-time model discretized by forward Euler; "
+                          "it has the variant 'published' only")
+
+
+def make_system(s, T):
+    """The true (linear) data of the settings' SYSTEM for an episode of ``T`` steps."""
+    import ltv_system
+
+    if s["SYSTEM"] == "pendulum":
+        import pendulum
+
+        return pendulum.make_system(T, s["SYSTEM_SEED"])
+    return ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
+
+
+def noisy_predictions(s, system, k, seeds):
+    """Predictions of the settings' NOISE_TYPES and NOISE_STRENGTHS for the noise ``seeds``."""
+    import ltv_system
+
+    if s["SYSTEM"] == "pendulum":
+        import pendulum
+
+        return pendulum.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds)
+    return ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds)
 
 
 def bounds(s):
-    """The solver bounds of the settings: U_MAX and X_MAX for the constrained and nonlinear systems."""
+    """The solver bounds of the settings: U_MAX and X_MAX for every system but the paper's LTV one."""
     if s["SYSTEM"] == "ltv":
         return {"u_max": float("inf"), "x_max": float("inf")}
     return {"u_max": s["U_MAX"], "x_max": s["X_MAX"]}
@@ -214,7 +242,8 @@ def bounds(s):
 
 def system_columns(s):
     """The columns that name the settings' system in a results table."""
-    return {"system": s["SYSTEM"], **bounds(s), "gamma": s["GAMMA"] if s["SYSTEM"] == "nonlinear" else 0.0}
+    gamma = {"nonlinear": s["GAMMA"], "pendulum": math.nan}.get(s["SYSTEM"], 0.0)  # the pendulum's varies
+    return {"system": s["SYSTEM"], **bounds(s), "gamma": gamma}
 
 
 def solve_opt(s, system):
@@ -225,18 +254,27 @@ def solve_opt(s, system):
         import nonlinear_system
 
         return nonlinear_system.solve_opt(system, s["GAMMA"], s["U_MAX"])
+    if s["SYSTEM"] == "pendulum":
+        import pendulum
+
+        return pendulum.solve_opt(system, s["U_MAX"])
     return mpc.solve_opt(system, **bounds(s))
 
 
 def run_online(s, system, predictions, progress):
-    """Online MPC of the settings' SYSTEM and BACKEND for ``noisy_predictions(system, k,
-    NOISE_TYPES, NOISE_STRENGTHS, <seeds>)``."""
+    """Online MPC of the settings' SYSTEM and BACKEND for ``noisy_predictions(s, system, k, <seeds>)``."""
     import mpc
 
+    seeds = s["SEEDS"] if "SEEDS" in s else s["NOISE_SEEDS"]
+    if s["SYSTEM"] == "pendulum":
+        import pendulum
+
+        gravity_hat = pendulum.predicted_gravity(system.T, predictions.k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
+                                                 seeds)
+        return pendulum.run_nmpc(system, predictions, gravity_hat, s["TERMINAL_COST"], s["U_MAX"], progress)
     if s["SYSTEM"] == "nonlinear":
         import nonlinear_system
 
-        seeds = s["SEEDS"] if "SEEDS" in s else s["NOISE_SEEDS"]
         gamma_hat = nonlinear_system.predicted_gamma(s["GAMMA"], system.T, predictions.k, s["NOISE_TYPES"],
                                                      s["NOISE_STRENGTHS"], seeds)
         return nonlinear_system.run_nmpc(system, s["GAMMA"], predictions, gamma_hat, s["TERMINAL_COST"],

@@ -193,19 +193,21 @@ def window_lengths(T, k):
     return np.minimum(np.arange(T) + k, T) - np.arange(T)
 
 
-def prediction_errors(noise_type, T, k, seed):
+def prediction_errors(noise_type, T, k, seed, draw_columns=None):
     """Unit-scale prediction errors of one episode, ``[T, k, 20]``, drawn in the published order.
 
     One generator per episode; at every solve t, for every predicted step ``t + j`` in order,
     ``uniform(-1, 1)`` for each perturbed field in the order of SPEC.md. numpy's draws are
     sequential, so one call for the whole episode gives the same numbers as one call per field.
-    Columns that are not perturbed, and padding entries, are zero.
+    Columns that are not perturbed, and padding entries, are zero. ``draw_columns`` (noise type ->
+    packed columns, in draw order) replaces the published columns, for systems whose data has
+    entries that are not parameters (``pendulum.DRAW_COLUMNS``).
     """
     _check_choice("noise_type", noise_type, NOISE_TYPES)
     _check_int("T", T, 1)
     _check_int("k", k, 1, T)
     _check_int("seed", seed, 0)
-    columns = _DRAW_COLUMNS[noise_type]
+    columns = np.asarray((_DRAW_COLUMNS if draw_columns is None else draw_columns)[noise_type], dtype=int)
     used = np.arange(k)[None, :] < window_lengths(T, k)[:, None]  # [T, k], row-major = draw order
     drawn = np.zeros((T, k, columns.size))
     drawn[used] = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(int(used.sum()), columns.size))
@@ -294,15 +296,17 @@ def _clip(z):
     return z
 
 
-def noisy_predictions(system, k, noise_types, noise_strengths, seeds):
+def noisy_predictions(system, k, noise_types, noise_strengths, seeds, draw_columns=None):
     """Predictions of the published error models, batch shape ``[N, E, S]``.
 
     Entry ``[i, e, s]`` is the episode of noise type ``noise_types[i]`` and strength
     ``noise_strengths[e]`` whose generator is ``default_rng(seeds[s])``. The unit draws depend on
-    the type and seed only, so all strengths share them.
+    the type and seed only, so all strengths share them. ``draw_columns``: see
+    :func:`prediction_errors`.
     """
     if isinstance(noise_types, str):
         raise ValueError(f"noise_types must be a sequence of names, got the string {noise_types!r}")
     eps = check_noise_strength(noise_strengths).reshape(-1, 1)
-    errors = np.stack([[prediction_errors(n, system.T, k, int(s)) for s in seeds] for n in noise_types])
+    errors = np.stack([[prediction_errors(n, system.T, k, int(s), draw_columns) for s in seeds]
+                       for n in noise_types])
     return Predictions(base=packed_data(system), k=k, errors=errors[:, None], scale=eps)

@@ -1,23 +1,31 @@
 """The paper's system with a smooth nonlinearity, and its online MPC solved by CasADi and IPOPT.
 
-Model. With the data of ``ltv_system`` and a strength ``gamma``::
+Model. With the data of ``ltv_system``, a strength ``gamma`` (a number, or one per step ``[T]``)
+and a nonlinearity ``phi``::
 
-    x_{t+1} = x_t + dt (A_t x_t + B_t u_t + w_t + gamma phi(x_t)),    phi(x) = (sin x_2, sin x_1)
+    x_{t+1} = x_t + dt (A_t x_t + B_t u_t + w_t + gamma_t phi(x_t))
 
-(variant "paper-text": ``x_{t+1} = A_t x_t + B_t u_t + w_t + gamma phi(x_t)``). ``phi`` is bounded
-and smooth, with Jacobian norm at most 1, and ``gamma = 0`` is exactly the LTV system. The cost is
-the LTV cost (``ltv_system.trajectory_cost``).
+(variant "paper-text": ``x_{t+1} = A_t x_t + B_t u_t + w_t + gamma_t phi(x_t)``). Two ``phi``, both
+bounded and smooth with Jacobian norm at most 1 (``gamma = 0`` is exactly the LTV system):
 
-Prediction errors: those of ``ltv_system`` (the 20 packed entries, drawn in the published order)
+- "coupled" (the study's nonlinear system): ``phi(x) = (sin x_2, sin x_1)``;
+- "pendulum" (``pendulum.py``): ``phi(x) = (0, sin x_1)``, gravity on the angular velocity.
+
+The cost is the LTV cost (``ltv_system.trajectory_cost``).
+
+Prediction errors: those of the linear data (the 20 packed entries, drawn in the published order)
 plus an error on gamma at every predicted step, ``gamma_hat = gamma + eps U(-1, 1)``, drawn from a
-second generator ``default_rng([seed, 1])`` so that the draws of the LTV entries are unchanged.
+second generator ``default_rng([seed, 1])`` so that the draws of the linear data are unchanged.
 
 Solver. Every window is a nonlinear program; :class:`NlpWindow` builds one CasADi ``Opti`` problem
 per horizon k with the initial state and all predicted data as parameters (shorter end windows are
 padded with ``x+ = x`` steps, as in ``mpc.DppWindow``), and re-solves it with IPOPT, warm-started
 from the previous solve's plan shifted by one step. OPT is the full-horizon program with the true
-data, started from the LTV optimum. The status of every solve is counted.
+data, started from the optimum of the system linearized at x = 0. The status of every solve is
+counted.
 """
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -26,11 +34,31 @@ import mpc
 from ltv_system import discretize, unpack
 
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8}
+NONLINEARITIES = ("coupled", "pendulum")
+# d phi / dx at x = 0 of each nonlinearity.
+_JACOBIANS = {"coupled": np.array([[0.0, 1.0], [1.0, 0.0]]), "pendulum": np.array([[0.0, 0.0], [1.0, 0.0]])}
 
 
-def phi(x):
-    """The nonlinearity ``(sin x_2, sin x_1)`` of states ``[..., 2]``."""
+def _check_nonlinearity(nonlinearity):
+    if nonlinearity not in NONLINEARITIES:
+        raise ValueError(f"nonlinearity must be one of {NONLINEARITIES}, got {nonlinearity!r}")
+
+
+def phi(x, nonlinearity="coupled"):
+    """The nonlinearity of states ``[..., 2]``: ``(sin x_2, sin x_1)`` or ``(0, sin x_1)``."""
+    _check_nonlinearity(nonlinearity)
+    if nonlinearity == "pendulum":
+        return np.stack([np.zeros_like(x[..., 0]), np.sin(x[..., 0])], axis=-1)
     return np.sin(x[..., ::-1])
+
+
+def _casadi_phi(x, nonlinearity):
+    """``phi`` of one CasADi state column."""
+    import casadi as ca
+
+    if nonlinearity == "pendulum":
+        return ca.vertcat(0, ca.sin(x[0]))
+    return ca.vertcat(ca.sin(x[1]), ca.sin(x[0]))
 
 
 def _gain(variant):
@@ -38,9 +66,26 @@ def _gain(variant):
     return ltv_system.DT if variant == "published" else 1.0
 
 
-def step(system, gamma, t, x, u):
+def per_step(gamma, T):
+    """``gamma`` as one value per step, ``[T]``; a number is the same at every step."""
+    gamma = np.asarray(gamma, dtype=float)
+    if gamma.ndim > 1 or (gamma.ndim == 1 and gamma.shape[0] != T):
+        raise ValueError(f"gamma must be a number or have shape [{T}], got shape {gamma.shape}")
+    ltv_system.check_finite("gamma", gamma)
+    return np.broadcast_to(gamma, (T,))
+
+
+def step(system, gamma, t, x, u, nonlinearity="coupled"):
     """True next state of the nonlinear system."""
-    return ltv_system.step(system, t, x, u) + _gain(system.variant) * gamma * phi(x)
+    g = per_step(gamma, system.T)[t]
+    return ltv_system.step(system, t, x, u) + _gain(system.variant) * g * phi(x, nonlinearity)
+
+
+def linearized(system, gamma, nonlinearity="coupled"):
+    """The LTV system of the linearization at x = 0: ``A_t + gamma_t dphi/dx(0)``."""
+    _check_nonlinearity(nonlinearity)
+    g = np.append(per_step(gamma, system.T), 0.0)  # A[T] is unused
+    return replace(system, A=system.A + g[:, None, None] * _JACOBIANS[nonlinearity])
 
 
 def gamma_errors(T, k, seed):
@@ -53,18 +98,22 @@ def gamma_errors(T, k, seed):
 
 def predicted_gamma(gamma, T, k, noise_types, noise_strengths, seeds):
     """Predicted gamma of every solve and step, ``[N, E, S, T, k]``, the batch of
-    ``ltv_system.noisy_predictions``: with errors for the "full" setting, exact otherwise."""
+    ``ltv_system.noisy_predictions``: entry ``[..., t, j]`` is the gamma of step ``t + j`` (the last
+    step's where ``t + j >= T``), with errors for the "full" setting, exact otherwise."""
     eps = ltv_system.check_noise_strength(noise_strengths).reshape(1, -1, 1, 1, 1)
     full = np.array([noise_type == "full" for noise_type in noise_types], dtype=float).reshape(-1, 1, 1, 1, 1)
-    return gamma + full * eps * np.stack([gamma_errors(T, k, int(s)) for s in seeds])[None, None]
+    steps = np.minimum(np.arange(T)[:, None] + np.arange(k)[None, :], T - 1)
+    true = per_step(gamma, T)[steps]
+    return true + full * eps * np.stack([gamma_errors(T, k, int(s)) for s in seeds])[None, None]
 
 
 class NlpWindow:
     """The window program of horizon k in CasADi, built once and re-solved with IPOPT."""
 
-    def __init__(self, k, variant, u_max=np.inf):
+    def __init__(self, k, variant, u_max=np.inf, nonlinearity="coupled"):
         import casadi as ca
 
+        _check_nonlinearity(nonlinearity)
         self.k, self.variant = k, variant
         opti = ca.Opti()
         self.x = opti.variable(2, k + 1)
@@ -85,7 +134,7 @@ class NlpWindow:
         for j in range(k):
             A = ca.reshape(self.A[:, j], 2, 2).T
             B = ca.reshape(self.B[:, j], 2, 2).T
-            nonlinear = ca.vertcat(ca.sin(x[1, j]), ca.sin(x[0, j]))
+            nonlinear = _casadi_phi(x[:, j], nonlinearity)
             opti.subject_to(x[:, j + 1] == A @ x[:, j] + B @ u[:, j] + self.c[:, j] + self.g[j] * nonlinear)
             e = x[:, j] - self.xbar[:, j]
             cost += ca.sum1(self.q[:, j] * e ** 2) + ca.sum1(self.r[:, j] * u[:, j] ** 2)
@@ -131,22 +180,24 @@ class NlpWindow:
         return x[: n + 1], u[:n], status
 
 
-def solve_opt(system, gamma, u_max=np.inf):
+def solve_opt(system, gamma, u_max=np.inf, nonlinearity="coupled"):
     """OPT of the nonlinear system: the full-horizon program with the true data, started from the
-    LTV optimum (the Riccati solution, or the constrained one with ``u_max``)."""
-    linear = mpc.solve_opt(system, u_max=u_max)
-    window = NlpWindow(system.T, system.variant, u_max)
+    optimum of the system linearized at x = 0 (the Riccati solution, or the constrained one with
+    ``u_max``)."""
+    linear = mpc.solve_opt(linearized(system, gamma, nonlinearity), u_max=u_max)
+    window = NlpWindow(system.T, system.variant, u_max, nonlinearity)
     end = (system.Q[-1], -system.Q[-1] @ system.xbar[-1])
-    _, u, status = window.solve(ltv_system.packed_data(system), np.full(system.T, gamma), np.zeros(2), end,
+    _, u, status = window.solve(ltv_system.packed_data(system), per_step(gamma, system.T), np.zeros(2), end,
                                 initial=(linear.x, linear.u))
     x = np.zeros((system.T + 1, 2))
     for t in range(system.T):
-        x[t + 1] = step(system, gamma, t, x[t], u[t])
+        x[t + 1] = step(system, gamma, t, x[t], u[t], nonlinearity)
     return mpc.Opt(K=None, kff=None, P=None, p=None, x=x, u=u,
                    cost=float(ltv_system.trajectory_cost(system, x, u)), status=status)
 
 
-def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_max=np.inf, progress=False):
+def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_max=np.inf, progress=False,
+             nonlinearity="coupled"):
     """Online nonlinear MPC on the true nonlinear system, one episode per batch index.
 
     ``predictions`` (``ltv_system.Predictions``) and ``gamma_hat [..., T, k]`` share the batch
@@ -163,7 +214,7 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
     P_end = np.broadcast_to(P_end, batch + (T, 2, 2)).reshape(-1, T, 2, 2)
     p_end = np.broadcast_to(p_end, batch + (T, 2)).reshape(-1, T, 2)
     n = ltv_system.window_lengths(T, k)
-    window = NlpWindow(k, system.variant, u_max)
+    window = NlpWindow(k, system.variant, u_max, nonlinearity)
 
     def plan(b, t, x_t):
         if t == 0:
@@ -173,10 +224,10 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
         return u_plan, status == "Solved_To_Acceptable_Level"
 
     x, u, inaccurate, failed = mpc.receding_horizon(
-        predicted.shape[0], T, plan, lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t), progress, "ipopt solves")
+        predicted.shape[0], T, plan, lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t, nonlinearity), progress, "ipopt solves")
     with np.errstate(over="ignore", invalid="ignore"):
         x, u = x.reshape(batch + (T + 1, 2)), u.reshape(batch + (T, 2))
-        drift = _gain(system.variant) * gamma_hat[:, -1, 0].reshape(batch)[..., None] * phi(x[..., -2, :])
+        drift = _gain(system.variant) * gamma_hat[:, -1, 0].reshape(batch)[..., None] * phi(x[..., -2, :], nonlinearity)
         terminal = mpc.published_terminal(system, predictions, x, u, drift)
     return mpc.Rollout(x=x, u=u, terminal_published=terminal,
                        inaccurate_solves=inaccurate.reshape(batch), failed_solves=failed.reshape(batch))

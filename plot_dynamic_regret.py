@@ -19,8 +19,10 @@ published terminal-cost accounting):
     python plot_dynamic_regret.py --param_noise_dir=/tmp/x --regret_curve_dir=/tmp/curve --figure_dir=/tmp/fig
 
 Figures of a system other than the paper's LTV system (the SYSTEM column of the results, e.g.
-ltv-constrained) carry its name as a prefix. Writes PNG and PDF files into FIGURE_DIR. Reads only the data folders; a missing folder is skipped
-with a message saying which run script makes it.
+ltv-constrained) carry its name as a prefix; the folders of SYSTEM_GRID_DIRS and SYSTEM_CURVE_DIRS
+(``make systems``) give those systems the heatmap and curve figures. Writes PNG and PDF files into
+FIGURE_DIR. Reads only the data folders; a missing folder is skipped with a message saying which
+run script makes it.
 """
 
 from pathlib import Path
@@ -36,6 +38,9 @@ PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
 REGRET_CURVE_DIR = "data/regret_curve"  # written by run_ltv_dynamic_regret_curve_analysis.py
 NN_PREDICTION_DIR = "data/nn_prediction"  # written by run_ltv_with_nn_predictions.py
 SYSTEM_SWEEP_DIRS = ("data/regret_vs_u_max", "data/regret_vs_gamma")  # written by run_regret_vs_system.py
+# The grid and curve studies of the other systems, written by `make systems` (commands in the Makefile).
+SYSTEM_GRID_DIRS = ("data/param_noise_constrained", "data/param_noise_nonlinear", "data/param_noise_pendulum")
+SYSTEM_CURVE_DIRS = ("data/regret_curve_constrained", "data/regret_curve_nonlinear", "data/regret_curve_pendulum")
 FIGURE_DIR = "figures"  # output folder for the figures
 ACCOUNTINGS = ("regret", "regret_published")  # which regret columns to plot
 # -----------------------------------------------------------------------------------------------
@@ -180,6 +185,10 @@ def main(argv=None):
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", NN_COLUMNS, plot_nn)]
     sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` (see the Makefile for its settings)",
                  SWEEP_COLUMNS, plot_system_sweep) for folder in s["SYSTEM_SWEEP_DIRS"]]
+    systems = "run_ltv_with_param_noise.py --system=...` (`make systems` runs every system)"
+    sources += [(folder, systems, GRID_COLUMNS, plot_heatmaps) for folder in s["SYSTEM_GRID_DIRS"]]
+    sources += [(folder, systems.replace("run_ltv_with_param_noise", "run_ltv_dynamic_regret_curve_analysis"),
+                 CURVE_COLUMNS, plot_curves) for folder in s["SYSTEM_CURVE_DIRS"]]
     plotted = 0
     for folder, producer, columns, plot in sources:
         path = Path(folder) / "results.csv"

@@ -18,7 +18,6 @@ import numpy as np
 from tqdm import tqdm
 
 import experiment
-import ltv_system
 import mpc
 
 # -----------------------------------------------------------------------------------------------
@@ -28,13 +27,13 @@ HORIZON_RATIOS = (0.1, 0.5, 1.0)  # horizon k = int(ratio * T), ratio in (0, 1]
 EPISODE_LENGTHS = tuple(range(20, 201, 20))  # T, steps
 NOISE_SEEDS = (200,)  # noise seeds, one generator per episode (the paper used one)
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
-SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below) or "nonlinear" (GAMMA below)
-U_MAX = 0.5  # ltv-constrained, nonlinear: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (seed 100)
+SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below), "nonlinear" (GAMMA below), "pendulum"
+U_MAX = 0.5  # all but ltv: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (ltv), 1.05 (pendulum torque)
 X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
 GAMMA = 0.5  # nonlinear: strength of gamma * (sin x_2, sin x_1) in the dynamics (0: the LTV system)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
-# ltv-constrained: "dpp" or "cvxpy"; nonlinear: "ipopt" (CasADi)
+# ltv-constrained: "dpp" or "cvxpy"; nonlinear, pendulum: "ipopt" (CasADi)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -64,10 +63,9 @@ def main(argv=None):
                    unit="solve", disable=s["BACKEND"] == "riccati")
         for key in pending:
             T, ratio = chunks[key]
-            system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
+            system = experiment.make_system(s, T)
             k = int(ratio * T)  # as published
-            predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
-                                                       s["NOISE_SEEDS"])
+            predictions = experiment.noisy_predictions(s, system, k, s["NOISE_SEEDS"])
             rollout = experiment.run_online(s, system, predictions, bar)
             table = experiment.grid_table(mpc.evaluate(system, experiment.solve_opt(s, system), rollout),
                                           noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],

@@ -16,7 +16,6 @@ import numpy as np
 from tqdm import tqdm
 
 import experiment
-import ltv_system
 import mpc
 
 # -----------------------------------------------------------------------------------------------
@@ -26,13 +25,13 @@ HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k 
 SEEDS = (200, 201, 202, 203, 204)  # noise seeds, one generator per episode
 EPISODE_LENGTH = 100  # T, steps
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system
-SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below) or "nonlinear" (GAMMA below)
-U_MAX = 0.5  # ltv-constrained, nonlinear: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (seed 100)
+SYSTEM = "ltv"  # "ltv" (the paper's), "ltv-constrained" (bounds below), "nonlinear" (GAMMA below), "pendulum"
+U_MAX = 0.5  # all but ltv: bound on |u_i| (inf disables); OPT's inputs reach 1.35 (ltv), 1.05 (pendulum torque)
 X_MAX = float("inf")  # ltv-constrained: bound on |x_i| of the predicted states (inf disables)
 GAMMA = 0.5  # nonlinear: strength of gamma * (sin x_2, sin x_1) in the dynamics (0: the LTV system)
 VARIANT = "published"  # "published" (the published figures) or "paper-text" (the paper's equations)
 BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
-# ltv-constrained: "dpp" or "cvxpy"; nonlinear: "ipopt" (CasADi)
+# ltv-constrained: "dpp" or "cvxpy"; nonlinear, pendulum: "ipopt" (CasADi)
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
@@ -51,14 +50,14 @@ def main(argv=None):
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}  # one chunk per horizon
     with experiment.open_sweep(__file__, s, chunks) as sweep:
         pending = sweep.pending()
-        system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
+        system = experiment.make_system(s, s["EPISODE_LENGTH"])
         opt = experiment.solve_opt(s, system)
         n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
         bar = tqdm(total=n_episodes * len(pending) * system.T, desc=f"{s['BACKEND']} solves", unit="solve",
                    disable=s["BACKEND"] == "riccati")
         for key in pending:
             k = chunks[key]
-            predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
+            predictions = experiment.noisy_predictions(s, system, k, s["SEEDS"])
             rollout = experiment.run_online(s, system, predictions, bar)
             table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                           noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])

@@ -59,3 +59,23 @@ def test_nonlinear_sweep_end_to_end(tmp_path):
     assert (table["failed_solves"] == 0).all() and (table["regret"] >= -1e-6).all()
     refused = run("run_ltv_with_param_noise.py", "--system=nonlinear", f"--out_dir={tmp_path}/x", check=False)
     assert refused.returncode == 2 and "needs --backend=ipopt" in refused.stderr
+
+
+def test_per_step_gamma_and_the_linearization_at_the_origin():
+    system = ls.make_system(12, 100)
+    gamma = np.linspace(-1.0, 1.0, 12)
+    x, u = np.array([0.3, -0.4]), np.array([0.2, 0.1])
+    np.testing.assert_allclose(nl.step(system, gamma, 5, x, u), nl.step(system, float(gamma[5]), 5, x, u))
+    gamma_hat = nl.predicted_gamma(gamma, 12, 4, ("disturbance",), (0.3,), (7,))
+    np.testing.assert_array_equal(gamma_hat[0, 0, 0, :, 0], gamma)
+    np.testing.assert_array_equal(gamma_hat[0, 0, 0, 10], [gamma[10], gamma[11], gamma[11], gamma[11]])
+    with pytest.raises(ValueError, match="gamma must be a number or have shape"):
+        nl.step(system, gamma[:5], 1, x, u)
+    # The linearized system's step is the first-order expansion of the nonlinear one at x = 0.
+    for nonlinearity in nl.NONLINEARITIES:
+        linear = nl.linearized(system, gamma, nonlinearity)
+        for h in (1e-3, 1e-4):
+            nonlinear_step = nl.step(system, gamma, 5, h * x, u, nonlinearity)
+            assert np.abs(ls.step(linear, 5, h * x, u) - nonlinear_step).max() <= 0.1 * h ** 2
+    with pytest.raises(ValueError, match="nonlinearity must be one of"):
+        nl.phi(x, "cubic")

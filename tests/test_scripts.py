@@ -67,8 +67,10 @@ def test_curve_script_writes_one_row_per_episode(data):
 
 
 def test_plot_scripts_render_every_figure(data, tmp_path):
+    none = tmp_path / "none"  # only the tiny sweeps: not the repository's data folders
     run("plot_dynamic_regret.py", f"--param_noise_dir={data}/param_noise", f"--regret_curve_dir={data}/regret_curve",
-        f"--figure_dir={tmp_path}")
+        f"--nn_prediction_dir={none}", f"--system_sweep_dirs={none}", f"--system_grid_dirs={none}",
+        f"--system_curve_dirs={none}", f"--figure_dir={tmp_path}")
     run("plot_per_step_error.py", f"--param_noise_dir={data}/param_noise", f"--figure_dir={tmp_path}")
     names = {p.name for p in tmp_path.iterdir()}
     for setting in ("disturbance", "full"):
@@ -105,6 +107,10 @@ def test_cvxpy_backend_gives_the_same_table(tmp_path):
     ("run_ltv_with_param_noise.py", "--backend=osqp", "BACKEND"),
     ("run_ltv_with_param_noise.py", "--variant=text", "VARIANT"),
     ("run_ltv_with_param_noise.py", "--seeds=", "SEEDS"),
+    ("run_ltv_with_param_noise.py", "--system=pendulum", "BACKEND"),
+    ("run_ltv_with_param_noise.py", "--system=pendulum --backend=ipopt --x_max=1", "X_MAX"),
+    ("run_ltv_dynamic_regret_curve_analysis.py", "--system=nonlinear --backend=ipopt --terminal_cost=oracle",
+     "TERMINAL_COST"),
     ("run_ltv_with_param_noise.py", "--horizon=10", "horizon"),
     ("run_ltv_dynamic_regret_curve_analysis.py", "--horizon_ratios=0.01", "HORIZON_RATIOS"),
     ("run_ltv_dynamic_regret_curve_analysis.py", "--horizon_ratios=1.5", "HORIZON_RATIOS"),
@@ -122,7 +128,7 @@ def test_cvxpy_backend_gives_the_same_table(tmp_path):
 def test_bad_settings_exit_with_a_message_and_write_nothing(tmp_path, script, arg, constant):
     out = tmp_path / "out"
     target = "--figure_dir" if script.startswith("plot_") else "--out_dir"
-    result = run(script, arg, f"{target}={out}", check=False)
+    result = run(script, *arg.split(), f"{target}={out}", check=False)
     assert result.returncode == 2
     assert constant.lower() in result.stderr.lower() and result.stderr.startswith("error:")
     assert not out.exists()
@@ -243,7 +249,7 @@ def test_regret_against_u_max_and_gamma(tmp_path):
         np.testing.assert_allclose(same.sort_index(), ltv.loc[same.index].sort_index(), atol=1e-5)
     run("plot_dynamic_regret.py", f"--param_noise_dir={tmp_path}/none", f"--regret_curve_dir={tmp_path}/none",
         f"--nn_prediction_dir={tmp_path}/none", f"--system_sweep_dirs={tmp_path}/u,{tmp_path}/g",
-        f"--figure_dir={tmp_path}/fig")
+        f"--system_grid_dirs={tmp_path}/none", f"--system_curve_dirs={tmp_path}/none", f"--figure_dir={tmp_path}/fig")
     assert {"regret_vs_u_max_regret.png", "regret_vs_gamma_regret_published.pdf"} <= {p.name for p in (tmp_path / "fig").iterdir()}
     for arg, constant in (("--values=-1,0.5", "VALUES"), ("--swept=R_MAX", "SWEPT")):
         refused = run("run_regret_vs_system.py", arg, f"--out_dir={tmp_path}/bad", check=False)

@@ -1,0 +1,110 @@
+"""A pendulum of time-varying length tracking a time-varying angle reference.
+
+The physical system of the study (SYSTEM = "pendulum"): a point mass m on a rod whose length l(t)
+is reeled in and out (the load of a crane), driven by a torque tau at the pivot, with viscous
+damping beta and a random torque disturbance. Its time-varying data are the length (through the
+gravity, damping and input gains) and the reference; gravity is the nonlinearity. Conservation
+of angular momentum, ``d/dt (m l^2 theta') = -m g l sin theta - beta theta' + tau + m l^2 d``, gives::
+
+    theta'' = -(g / l) sin theta - (2 l' / l + beta / (m l^2)) theta' + tau / (m l^2) + d
+
+In units of the nominal pendulum (time 1 / omega_0 with omega_0^2 = g / l_0, length
+``lambda = l / l_0``, input ``u_1 = tau / (2 m g l_0)``, so ``|u_1| <= 0.5`` is the torque that
+holds the nominal pendulum horizontal), with state ``x = (theta, theta')``::
+
+    theta'' = -(1 / lambda) sin theta - (2 lambda' / lambda + c / lambda^2) theta' + (2 / lambda^2) u_1 + d
+
+and ``lambda(s) = 1 + LENGTH_SWING sin(LENGTH_FREQUENCY s)``, ``d_t ~ N(0, 0.2^2)`` (rows of
+``default_rng(system_seed)``, as the LTV system's w). This is the study's nonlinear form
+(``nonlinear_system``, nonlinearity "pendulum") with the data of the ``ltv_system`` layout::
+
+    A_t = [[0, 1], [0, -(2 lambda'/lambda + c/lambda^2)]]     B_t = [[0, 0], [2/lambda^2, 0]]
+    w_t = (0, d_t)     gamma_t = -1/lambda     phi(x) = (0, sin x_1)
+    Q_t = diag(Q_ANGLE, Q_RATE)     R_t = diag(R_TORQUE, 1)
+    xbar_t = (theta_ref, theta_ref'),   theta_ref(s) = REF_AMPLITUDE sin(REF_FREQUENCY s)
+
+discretized by forward Euler with the study's dt = 0.1 (the "published" variant). The pendulum has
+one actuator: the second input has no column in B, so every controller applies u_2 = 0.
+
+Prediction errors are those of the study on the entries that are parameters of the pendulum
+(:data:`DRAW_COLUMNS`): "disturbance" perturbs d_t; "full" perturbs Q, the torque's R, the
+reference, the damping, the torque gain, d_t, the terminal data, and (``predicted_gravity``) the
+gravity coefficient gamma_t. The kinematic row ``theta_{t+1} = theta_t + dt theta'_t`` and the
+missing actuator are known exactly.
+"""
+
+import numpy as np
+
+import ltv_system
+import nonlinear_system
+
+NONLINEARITY = "pendulum"
+DAMPING = 0.2  # c = beta / (m l_0^2 omega_0)
+LENGTH_SWING = 0.3  # lambda = l / l_0 swings by this share around 1
+LENGTH_FREQUENCY = 0.2  # of the length, per unit of nondimensional time
+REF_AMPLITUDE = 1.0  # of the angle reference, rad
+REF_FREQUENCY = 0.6  # of the angle reference, per unit of nondimensional time
+Q_ANGLE, Q_RATE, R_TORQUE = 1.0, 0.1, 0.1  # stage-cost weights
+# Packed columns perturbed by each error model, in draw order (see ltv_system.prediction_errors):
+# Q diagonal, the torque's R, reference, A[1, 1] (damping), B[1, 0] (torque gain), d, terminal Q, xbar.
+DRAW_COLUMNS = {
+    "none": [],
+    "disturbance": [15],
+    "full": [0, 1, 2, 4, 5, 9, 12, 15, 16, 17, 18, 19],
+}
+
+
+def length(s):
+    """``lambda(s) = l / l_0`` and its time derivative."""
+    return (1.0 + LENGTH_SWING * np.sin(LENGTH_FREQUENCY * s),
+            LENGTH_SWING * LENGTH_FREQUENCY * np.cos(LENGTH_FREQUENCY * s))
+
+
+def make_system(T, system_seed=100):
+    """The linear data of the pendulum for an episode of ``T`` steps (``gravity`` is the rest)."""
+    base = ltv_system.make_system(T, system_seed)  # checks T and the seed; its w is the draw of d
+    s = np.arange(T + 1) * ltv_system.DT
+    lam, dlam = length(s)
+    zero, one = np.zeros_like(s), np.ones_like(s)
+    A = np.stack([np.stack([zero, one], -1), np.stack([zero, -(2 * dlam / lam + DAMPING / lam ** 2)], -1)], -2)
+    B = np.stack([np.stack([zero, zero], -1), np.stack([2 / lam ** 2, zero], -1)], -2)
+    Q = np.zeros((T + 1, 2, 2))
+    Q[:, 0, 0], Q[:, 1, 1] = Q_ANGLE, Q_RATE
+    R = np.zeros((T + 1, 2, 2))
+    R[:, 0, 0], R[:, 1, 1] = R_TORQUE, 1.0
+    xbar = np.stack([REF_AMPLITUDE * np.sin(REF_FREQUENCY * s),
+                     REF_AMPLITUDE * REF_FREQUENCY * np.cos(REF_FREQUENCY * s)], -1)
+    w = np.stack([np.zeros(T), base.w[:, 1]], -1)
+    return ltv_system.LTVSystem(Q=Q, R=R, xbar=xbar, A=A, B=B, w=w, variant="published",
+                                system_seed=system_seed)
+
+
+def gravity(T):
+    """The gravity coefficient ``gamma_t = -1 / lambda_t`` of steps ``0..T-1``."""
+    return -1.0 / length(np.arange(T) * ltv_system.DT)[0]
+
+
+def noisy_predictions(system, k, noise_types, noise_strengths, seeds):
+    """``ltv_system.noisy_predictions`` with the pendulum's perturbed entries."""
+    return ltv_system.noisy_predictions(system, k, noise_types, noise_strengths, seeds, DRAW_COLUMNS)
+
+
+def predicted_gravity(T, k, noise_types, noise_strengths, seeds):
+    """Predicted gravity coefficient of every solve and step, ``[N, E, S, T, k]``."""
+    return nonlinear_system.predicted_gamma(gravity(T), T, k, noise_types, noise_strengths, seeds)
+
+
+def step(system, t, x, u):
+    """True next state of the pendulum."""
+    return nonlinear_system.step(system, gravity(system.T), t, x, u, NONLINEARITY)
+
+
+def solve_opt(system, u_max=np.inf):
+    """OPT of the pendulum (``nonlinear_system.solve_opt``)."""
+    return nonlinear_system.solve_opt(system, gravity(system.T), u_max, NONLINEARITY)
+
+
+def run_nmpc(system, predictions, gravity_hat, terminal_cost="myopic", u_max=np.inf, progress=False):
+    """Online nonlinear MPC of the pendulum (``nonlinear_system.run_nmpc``)."""
+    return nonlinear_system.run_nmpc(system, gravity(system.T), predictions, gravity_hat, terminal_cost, u_max,
+                                     progress, NONLINEARITY)
