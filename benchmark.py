@@ -9,7 +9,10 @@
 3. The constrained system (|u| <= CONSTRAINED_U_MAX): solves per second of the DPP-compiled
    backend against the same problem built anew at every solve (the published code's approach),
    one episode each at every horizon of CONSTRAINED_HORIZONS, and their largest input difference.
-4. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
+4. The nonlinear backend (CasADi + IPOPT, one program per horizon re-solved with warm starts):
+   solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
+   the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS.
+5. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
    steps, 14 checkpoints, 10 horizons), once.
 
     python benchmark.py
@@ -18,6 +21,7 @@
 Writes OUT_DIR/results.csv (one row per measurement) and settings.json; prints the summary.
 """
 
+import math
 import tempfile
 import time
 
@@ -27,6 +31,8 @@ import pandas as pd
 import experiment
 import ltv_system
 import mpc
+import nonlinear_system
+import pendulum
 import run_ltv_with_param_noise as grid
 
 # -----------------------------------------------------------------------------------------------
@@ -34,7 +40,8 @@ REPEATS = 3  # end-to-end runs of the Riccati grid; the best wall time is report
 CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
 CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
 CONSTRAINED_HORIZONS = (10, 50)  # horizons of the timed constrained episodes
-CONSTRAINED_U_MAX = 0.5  # input bound of the constrained episodes
+CONSTRAINED_U_MAX = 0.5  # input bound of the constrained, nonlinear and pendulum episodes
+NONLINEAR_GAMMA = 0.5  # strength of the nonlinearity of the timed nonlinear episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 OUT_DIR = "data/benchmark"  # output folder
 # -----------------------------------------------------------------------------------------------
@@ -46,6 +53,7 @@ def validate(s):
     experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
     experiment.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
     experiment.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
+    experiment.check_numbers("NONLINEAR_GAMMA", s["NONLINEAR_GAMMA"], -math.inf)
 
 
 def main(argv=None):
@@ -83,6 +91,25 @@ def main(argv=None):
             print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
         difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
         rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "seconds": difference})
+    noise = (("full",), (s["CVXPY_NOISE_STRENGTH"],), (grid.SEEDS[0],))
+    swinging = pendulum.make_system(grid.EPISODE_LENGTH, grid.SYSTEM_SEED)
+    for k in s["CONSTRAINED_HORIZONS"]:
+        episodes = {
+            "nonlinear": lambda: nonlinear_system.run_nmpc(
+                system, s["NONLINEAR_GAMMA"], ltv_system.noisy_predictions(system, k, *noise),
+                nonlinear_system.predicted_gamma(s["NONLINEAR_GAMMA"], system.T, k, *noise),
+                u_max=s["CONSTRAINED_U_MAX"]),
+            "pendulum": lambda: pendulum.run_nmpc(
+                swinging, pendulum.noisy_predictions(swinging, k, *noise),
+                pendulum.predicted_gravity(swinging.T, k, *noise), u_max=s["CONSTRAINED_U_MAX"]),
+        }
+        for name, episode in episodes.items():
+            t0 = time.perf_counter()
+            rollout = episode()
+            rate = grid.EPISODE_LENGTH / (time.perf_counter() - t0)
+            rows.append({"measurement": f"{name} ipopt solves per second, k = {k}", "seconds": rate})
+            print(f"{name}, ipopt, k = {k:3d}: {rate:.0f} solves/s "
+                  f"({int(rollout.failed_solves.sum())} failed, {int(rollout.inaccurate_solves.sum())} inaccurate)")
     if s["NN_RUN"]:
         import run_ltv_with_nn_predictions  # imports torch: only when asked
 
