@@ -24,15 +24,18 @@ figures: data
 	$(PYTHON) plot_per_step_error.py
 	$(PYTHON) plot_perturbation_analysis.py
 
-# The grid and curve studies of the constrained, nonlinear and pendulum systems (about 80 minutes).
-systems: .venv/installed
+# The grid and curve studies of the constrained, nonlinear and pendulum systems, and their figures
+# beside the LTV ones (about 80 minutes).
+systems: data
 	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=dpp --out_dir=data/param_noise_constrained
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=dpp --out_dir=data/regret_curve_constrained
 	$(PYTHON) run_ltv_with_param_noise.py --system=nonlinear --backend=ipopt --out_dir=data/param_noise_nonlinear
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=nonlinear --backend=ipopt --out_dir=data/regret_curve_nonlinear
 	$(PYTHON) run_ltv_with_param_noise.py --system=pendulum --backend=ipopt --out_dir=data/param_noise_pendulum
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=pendulum --backend=ipopt --out_dir=data/regret_curve_pendulum
+	$(PYTHON) run_perturbation_analysis.py
 	$(PYTHON) plot_dynamic_regret.py
+	$(PYTHON) plot_perturbation_analysis.py
 
 test: .venv/installed
 	$(PYTHON) -m pytest

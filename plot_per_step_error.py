@@ -11,10 +11,14 @@ marked), one line per noise setting:
     python plot_per_step_error.py
     python plot_per_step_error.py --param_noise_dir=/tmp/x --figure_dir=/tmp/fig
 
-Writes figures/per_step_error.png and per_step_error_published.png (and .pdf).
+Writes figures/per_step_error.png and per_step_error_published.png (and .pdf). The grids of the
+other systems in SYSTEM_GRID_DIRS (``make systems``; a missing folder is skipped) give the same
+figures with the system's name as a prefix, for the definitions they have: with constraints or
+nonlinear dynamics OPT has no feedback law, so only the published proxy is defined.
 """
 
 import math
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 
@@ -23,6 +27,8 @@ import plotting
 
 # -----------------------------------------------------------------------------------------------
 PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
+SYSTEM_GRID_DIRS = ("data/param_noise_constrained", "data/param_noise_nonlinear", "data/param_noise_pendulum")
+# the other systems' grids (`make systems`)
 FIGURE_DIR = "figures"  # output folder for the figures
 DEFINITIONS = ("per_step_error", "per_step_error_published")  # which per-step error columns to plot
 PANEL_COLUMNS = 4  # panels per row
@@ -40,11 +46,24 @@ def validate(s):
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     columns = ("noise_type", "noise_strength", "horizon", "seed", "diverged") + s["DEFINITIONS"]
-    table = experiment.read_table(f"{s['PARAM_NOISE_DIR']}/results.csv", columns, "run_ltv_with_param_noise.py")
+    plot(experiment.read_table(f"{s['PARAM_NOISE_DIR']}/results.csv", columns, "run_ltv_with_param_noise.py"), s)
+    for folder in s["SYSTEM_GRID_DIRS"]:
+        path = Path(folder) / "results.csv"
+        if not path.is_file():
+            print(f"skipping {path}: it does not exist (`make systems` makes it)")
+            continue
+        plot(experiment.read_table(path, columns, "run_ltv_with_param_noise.py --system=...` (see the Makefile)"), s)
+
+
+def plot(table, s):
     eps = sorted(table["noise_strength"].unique())
     n_cols = min(s["PANEL_COLUMNS"], len(eps))
     n_rows = math.ceil(len(eps) / n_cols)
+    prefix = plotting.system_prefix(table)
     for definition in s["DEFINITIONS"]:
+        if table[definition].isna().all():
+            print(f"{prefix.rstrip('_')}: {definition} is not defined for this system (no OPT feedback law); no figure")
+            continue
         fig, axes = plt.subplots(n_rows, n_cols, figsize=(4 * n_cols, 3.2 * n_rows), sharex=True,
                                  squeeze=False, constrained_layout=True)
         for ax, e in zip(axes.flat, eps):
@@ -62,7 +81,6 @@ def main(argv=None):
             ax.legend(fontsize=7)
         for ax in axes.flat[len(eps):]:
             ax.set_visible(False)
-        prefix = plotting.system_prefix(table)
         fig.suptitle(f"{prefix.replace('_', ': ')}{TITLES[definition]} (mean over noise seeds)")
         plotting.save(fig, s["FIGURE_DIR"], f"{prefix}{definition}")
 

@@ -8,7 +8,9 @@
 - ``step3_implied_constants``: the implied Step-3 constant of every non-diverged episode against
   T, eps and k (log scale);
 - ``growth_exponents``: the fitted exponent alpha of regret ~ c T**alpha with its standard
-  error, per setting, horizon ratio, eps and terminal cost (sublinear: alpha < 1).
+  error, per setting, horizon ratio, eps and terminal cost (sublinear: alpha < 1);
+  ``growth_exponents_systems`` the same for every system's curves (``make systems``), myopic
+  terminal cost.
 
     python plot_perturbation_analysis.py
     python plot_perturbation_analysis.py --perturbation_dir=/tmp/pa --figure_dir=/tmp/fig
@@ -104,8 +106,19 @@ def plot_step3(folder, figure_dir):
 def plot_exponents(folder, figure_dir):
     table = experiment.read_table(f"{folder}/exponents.csv", ("noise_type", "noise_strength", "horizon_ratio",
                                                               "terminal_cost", "alpha", "alpha_se"), PRODUCER)
-    table = table.assign(column=table["noise_type"] + ", k = " + table["horizon_ratio"].astype(str) + " T\n"
-                         + table["terminal_cost"])
+    if "system" not in table:  # written before the system column existed
+        table["system"] = "ltv"
+    ratio = ", k = " + table["horizon_ratio"].astype(str) + " T"
+    ltv = table["system"] == "ltv"
+    _exponent_figure(table[ltv].assign(column=table["noise_type"] + ratio + "\n" + table["terminal_cost"]),
+                     figure_dir, "growth_exponents", "the paper's LTV system, every terminal cost")
+    if not ltv.all():  # curves of the other systems: compare them with the LTV system's published controller
+        systems = table[(table["terminal_cost"] == "myopic")]
+        _exponent_figure(systems.assign(column=systems["system"] + "\n" + systems["noise_type"] + ratio),
+                         figure_dir, "growth_exponents_systems", "every system, myopic terminal cost")
+
+
+def _exponent_figure(table, figure_dir, name, what):
     alpha = table.pivot(index="noise_strength", columns="column", values="alpha")
     se = table.pivot(index="noise_strength", columns="column", values="alpha_se").reindex_like(alpha)
     fig, ax = plt.subplots(figsize=(1.6 * alpha.shape[1] + 2.5, 0.5 * alpha.shape[0] + 2.2), constrained_layout=True)
@@ -123,8 +136,8 @@ def plot_exponents(folder, figure_dir):
     ax.set_yticks(range(values.shape[0]), [str(v) for v in alpha.index])
     ax.set_ylabel("noise strength eps")
     fig.colorbar(mapped, ax=ax, label="alpha (blue: sublinear, alpha < 1)")
-    fig.suptitle("Growth exponent alpha of regret ~ c T^alpha (curve sweeps, mean over noise seeds)")
-    plotting.save(fig, figure_dir, "growth_exponents")
+    fig.suptitle(f"Growth exponent alpha of regret ~ c T^alpha (curve sweeps, mean over noise seeds): {what}")
+    plotting.save(fig, figure_dir, name)
 
 
 def main(argv=None):

@@ -7,8 +7,9 @@
    of the grid (the grid of run_ltv_with_param_noise.py by default).
 3. Step 3: the implied constant regret / (sqrt(cost(OPT) sum e^2) + sum e^2) of every episode in
    the results of the grid and curve sweeps (read from their folders: run them first).
-4. Growth exponents: regret ~ c T**alpha on the curve results, per setting, eps, horizon ratio and
-   terminal cost, fitted on the mean over noise seeds, with a standard error.
+4. Growth exponents: regret ~ c T**alpha on the curve results, per system, setting, eps, horizon
+   ratio and terminal cost, fitted on the mean over noise seeds (diverged episodes left out), with
+   a standard error. Curve folders of other systems (``make systems``) may be given too.
 
     python run_perturbation_analysis.py
     python run_perturbation_analysis.py --horizons=10,50 --seeds=200 --noise_strengths=0,0.1 --out_dir=/tmp/pa
@@ -39,6 +40,8 @@ Q1_SCALES = (1e-6, 1e-4, 1e-2)  # perturbation sizes of those finite differences
 PARAM_NOISE_DIR = "data/param_noise"  # grid results for Step 3 (run_ltv_with_param_noise.py)
 REGRET_CURVE_DIRS = ("data/regret_curve", "data/regret_curve_zero", "data/regret_curve_dare")  # curve results
 # for Step 3 and the exponents, one per terminal cost (the Makefile's `data` target makes all three)
+SYSTEM_CURVE_DIRS = ("data/regret_curve_constrained", "data/regret_curve_nonlinear", "data/regret_curve_pendulum")
+# curve results of the other systems for the exponents (`make systems`); a missing folder is skipped
 OUT_DIR = "data/perturbation"  # output folder
 # -----------------------------------------------------------------------------------------------
 
@@ -102,18 +105,23 @@ def step3(s):
 
 def exponents(s):
     rows = []
-    for folder in s["REGRET_CURVE_DIRS"]:
+    systems = [folder for folder in s["SYSTEM_CURVE_DIRS"] if Path(folder, "results.csv").is_file()]
+    for folder in sorted(set(s["SYSTEM_CURVE_DIRS"]) - set(systems)):
+        print(f"exponents: skipping {folder}: no results.csv (`make systems` makes it)")
+    for folder in s["REGRET_CURVE_DIRS"] + tuple(systems):
         curves = experiment.read_table(Path(folder) / "results.csv", STEP3_COLUMNS + ("horizon_ratio", "terminal_cost"),
                                        _curve_producer(folder))
+        if "system" not in curves:  # results written before the system column existed
+            curves["system"] = "ltv"
         ok = curves[~curves["diverged"]]
-        means = ok.groupby(["noise_type", "noise_strength", "horizon_ratio", "terminal_cost", "episode_length"])[
-            "regret"].mean().reset_index()
-        for key, group in means.groupby(["noise_type", "noise_strength", "horizon_ratio", "terminal_cost"]):
+        keys = ["system", "noise_type", "noise_strength", "horizon_ratio", "terminal_cost"]
+        means = ok.groupby(keys + ["episode_length"])["regret"].mean().reset_index()
+        for key, group in means.groupby(keys):
             alpha, se, c = pa.fit_power(group["episode_length"], group["regret"])
             n_points = int((group["regret"] > 0).sum())
             rows.append((*key, alpha, se, c, n_points, int(curves["seed"].nunique())))
-    return pd.DataFrame(rows, columns=["noise_type", "noise_strength", "horizon_ratio", "terminal_cost", "alpha",
-                                       "alpha_se", "c", "n_points", "n_seeds"])
+    return pd.DataFrame(rows, columns=["system", "noise_type", "noise_strength", "horizon_ratio", "terminal_cost",
+                                       "alpha", "alpha_se", "c", "n_points", "n_seeds"])
 
 
 def main(argv=None):

@@ -98,8 +98,12 @@ def test_pendulum_sweeps_end_to_end(tmp_path):
     run("plot_dynamic_regret.py", f"--param_noise_dir={none}", f"--regret_curve_dir={none}", f"--nn_prediction_dir={none}",
         f"--system_sweep_dirs={none}", f"--system_grid_dirs={tmp_path}/grid", f"--system_curve_dirs={tmp_path}/curve",
         f"--figure_dir={tmp_path}/fig")
+    printed = run("plot_per_step_error.py", f"--param_noise_dir={tmp_path}/grid", f"--system_grid_dirs={none}",
+                  f"--figure_dir={tmp_path}/fig")
+    assert "per_step_error is not defined for this system" in printed.stdout
     names = {p.name for p in (tmp_path / "fig").iterdir()}
-    assert {"pendulum_regret_heatmap_full_regret.png", "pendulum_regret_curve_disturbance_regret_published.pdf"} <= names
+    assert {"pendulum_regret_heatmap_full_regret.png", "pendulum_regret_curve_disturbance_regret_published.pdf",
+            "pendulum_per_step_error_published.png"} <= names and "pendulum_per_step_error.png" not in names
     refused = run("run_ltv_with_param_noise.py", "--system=pendulum", "--backend=ipopt", "--variant=paper-text",
                   f"--out_dir={tmp_path}/x", check=False)
     assert refused.returncode == 2 and "VARIANT" in refused.stderr and not (tmp_path / "x").exists()

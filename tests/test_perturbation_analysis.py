@@ -102,16 +102,20 @@ def test_implied_constant():
 
 def test_run_and_plot_scripts_end_to_end(tmp_path):
     def run(script, *args):
-        subprocess.run([sys.executable, str(ROOT / script), *args], cwd=ROOT, check=True, capture_output=True,
-                       text=True, timeout=300)
+        return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=ROOT, check=True,
+                              capture_output=True, text=True, timeout=300)
     run("run_ltv_with_param_noise.py", "--noise_strengths=0,0.1", "--horizons=3,30", "--seeds=200",
         "--episode_length=30", f"--out_dir={tmp_path}/grid")
     for cost in ("myopic", "zero"):
         run("run_ltv_dynamic_regret_curve_analysis.py", "--episode_lengths=20,40,60", "--noise_strengths=0,0.1",
             f"--terminal_cost={cost}", "--noise_seeds=200,201", f"--out_dir={tmp_path}/curve_{cost}")
-    run("run_perturbation_analysis.py", "--episode_length=30", "--noise_strengths=0,0.1", "--horizons=3,30", "--q1_window=5",
-        "--seeds=200", f"--param_noise_dir={tmp_path}/grid",
-        f"--regret_curve_dirs={tmp_path}/curve_myopic,{tmp_path}/curve_zero", f"--out_dir={tmp_path}/pa")
+    run("run_ltv_dynamic_regret_curve_analysis.py", "--system=pendulum", "--backend=ipopt", "--episode_lengths=20,40,60",
+        "--noise_strengths=0,0.1", "--horizon_ratios=0.5", f"--out_dir={tmp_path}/curve_pendulum")
+    analysis = run("run_perturbation_analysis.py", "--episode_length=30", "--noise_strengths=0,0.1", "--horizons=3,30",
+                   "--q1_window=5", "--seeds=200", f"--param_noise_dir={tmp_path}/grid",
+                   f"--regret_curve_dirs={tmp_path}/curve_myopic,{tmp_path}/curve_zero",
+                   f"--system_curve_dirs={tmp_path}/curve_pendulum,{tmp_path}/none", f"--out_dir={tmp_path}/pa")
+    assert f"skipping {tmp_path}/none" in analysis.stdout
     fits = pd.read_csv(tmp_path / "pa/decay_fits.csv")
     assert fits["quantity"].tolist() == ["q2_w", "q2_xbar", "q3", "truncation", "q1"]
     assert ((fits["lam"] > 0) & (fits["lam"] < 1)).all()
@@ -120,8 +124,11 @@ def test_run_and_plot_scripts_end_to_end(tmp_path):
     assert {"noise_type", "noise_strength", "horizon", "episode_length", "seed", "regret", "opt_cost", "sum_e2",
             "implied_constant", "diverged"} <= set(step3.columns)
     exponents = pd.read_csv(tmp_path / "pa/exponents.csv")
-    assert set(exponents["terminal_cost"]) == {"myopic", "zero"} and exponents["n_seeds"].eq(2).all()
+    ltv = exponents[exponents["system"] == "ltv"]
+    assert set(ltv["terminal_cost"]) == {"myopic", "zero"} and ltv["n_seeds"].eq(2).all()
+    assert len(exponents[exponents["system"] == "pendulum"]) == 2 * 2  # setting x eps, one horizon ratio
     run("plot_perturbation_analysis.py", f"--perturbation_dir={tmp_path}/pa", f"--figure_dir={tmp_path}/fig")
     names = {p.name for p in (tmp_path / "fig").iterdir()}
-    for name in ("perturbation_decay", "step2_tightness", "step3_implied_constants", "growth_exponents"):
+    for name in ("perturbation_decay", "step2_tightness", "step3_implied_constants", "growth_exponents",
+                 "growth_exponents_systems"):
         assert {f"{name}.png", f"{name}.pdf"} <= names

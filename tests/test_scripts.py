@@ -71,7 +71,8 @@ def test_plot_scripts_render_every_figure(data, tmp_path):
     run("plot_dynamic_regret.py", f"--param_noise_dir={data}/param_noise", f"--regret_curve_dir={data}/regret_curve",
         f"--nn_prediction_dir={none}", f"--system_sweep_dirs={none}", f"--system_grid_dirs={none}",
         f"--system_curve_dirs={none}", f"--figure_dir={tmp_path}")
-    run("plot_per_step_error.py", f"--param_noise_dir={data}/param_noise", f"--figure_dir={tmp_path}")
+    run("plot_per_step_error.py", f"--param_noise_dir={data}/param_noise", f"--system_grid_dirs={none}",
+        f"--figure_dir={tmp_path}")
     names = {p.name for p in tmp_path.iterdir()}
     for setting in ("disturbance", "full"):
         for accounting in ("regret", "regret_published"):
