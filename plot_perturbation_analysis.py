@@ -110,33 +110,41 @@ def plot_exponents(folder, figure_dir):
         table["system"] = "ltv"
     ratio = ", k = " + table["horizon_ratio"].astype(str) + " T"
     ltv = table["system"] == "ltv"
-    _exponent_figure(table[ltv].assign(column=table["noise_type"] + ratio + "\n" + table["terminal_cost"]),
-                     figure_dir, "growth_exponents", "the paper's LTV system, every terminal cost")
-    if not ltv.all():  # curves of the other systems: compare them with the LTV system's published controller
-        systems = table[(table["terminal_cost"] == "myopic")]
-        _exponent_figure(systems.assign(column=systems["system"] + "\n" + systems["noise_type"] + ratio),
-                         figure_dir, "growth_exponents_systems", "every system, myopic terminal cost")
+    _exponent_figure(table[ltv].assign(column=table["noise_type"] + ratio + "\n" + table["terminal_cost"],
+                                       panel="the paper's LTV system, every terminal cost"),
+                     figure_dir, "growth_exponents")
+    if not ltv.all():  # curves of the other systems: one panel each, beside the LTV system's published controller
+        systems = table[table["terminal_cost"] == "myopic"]
+        _exponent_figure(systems.assign(column=systems["noise_type"] + ratio, panel=systems["system"]),
+                         figure_dir, "growth_exponents_systems")
 
 
-def _exponent_figure(table, figure_dir, name, what):
-    alpha = table.pivot(index="noise_strength", columns="column", values="alpha")
-    se = table.pivot(index="noise_strength", columns="column", values="alpha_se").reindex_like(alpha)
-    fig, ax = plt.subplots(figsize=(1.6 * alpha.shape[1] + 2.5, 0.5 * alpha.shape[0] + 2.2), constrained_layout=True)
-    values = alpha.to_numpy()
-    finite = values[np.isfinite(values)]
+def _exponent_figure(table, figure_dir, name):
+    """One annotated alpha heatmap (eps by ``column``) per ``panel``, on one colour scale."""
+    panels = list(table.groupby("panel", sort=False))
+    finite = table["alpha"][np.isfinite(table["alpha"])].to_numpy()
     span = max(1.0, np.abs(finite - 1).max()) if finite.size else 1.0
-    mapped = ax.imshow(np.ma.masked_invalid(values), cmap="coolwarm", aspect="auto",
-                       norm=TwoSlopeNorm(vcenter=1.0, vmin=1.0 - span, vmax=1.0 + span))
-    for i in range(values.shape[0]):
-        for j in range(values.shape[1]):
-            a, e = values[i, j], se.to_numpy()[i, j]
-            text = "no fit\n(regret <= 0)" if not np.isfinite(a) else f"{a:.2f}\n+/- {e:.2f}"
-            ax.text(j, i, text, ha="center", va="center", fontsize=7)
-    ax.set_xticks(range(values.shape[1]), alpha.columns, fontsize=7)
-    ax.set_yticks(range(values.shape[0]), [str(v) for v in alpha.index])
-    ax.set_ylabel("noise strength eps")
-    fig.colorbar(mapped, ax=ax, label="alpha (blue: sublinear, alpha < 1)")
-    fig.suptitle(f"Growth exponent alpha of regret ~ c T^alpha (curve sweeps, mean over noise seeds): {what}")
+    norm = TwoSlopeNorm(vcenter=1.0, vmin=1.0 - span, vmax=1.0 + span)
+    n_columns = max(rows["column"].nunique() for _, rows in panels)
+    n_eps = table["noise_strength"].nunique()
+    fig, axes = plt.subplots(len(panels), 1, figsize=(1.6 * n_columns + 2.5, (0.5 * n_eps + 1.6) * len(panels) + 0.6),
+                             squeeze=False, constrained_layout=True)
+    for ax, (title, rows) in zip(axes[:, 0], panels):
+        alpha = rows.pivot(index="noise_strength", columns="column", values="alpha")
+        se = rows.pivot(index="noise_strength", columns="column", values="alpha_se").reindex_like(alpha)
+        values = alpha.to_numpy()
+        mapped = ax.imshow(np.ma.masked_invalid(values), cmap="coolwarm", aspect="auto", norm=norm)
+        for i in range(values.shape[0]):
+            for j in range(values.shape[1]):
+                a, e = values[i, j], se.to_numpy()[i, j]
+                text = "no fit\n(regret <= 0)" if not np.isfinite(a) else f"{a:.2f}\n+/- {e:.2f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=7)
+        ax.set_xticks(range(values.shape[1]), alpha.columns, fontsize=7)
+        ax.set_yticks(range(values.shape[0]), [str(v) for v in alpha.index])
+        ax.set_ylabel("noise strength eps")
+        ax.set_title(title)
+        fig.colorbar(mapped, ax=ax, label="alpha (blue: sublinear, alpha < 1)")
+    fig.suptitle("Growth exponent alpha of regret ~ c T^alpha (curve sweeps, mean over noise seeds)")
     plotting.save(fig, figure_dir, name)
 
 
