@@ -183,12 +183,13 @@ def main(argv=None):
     sources = [(s["PARAM_NOISE_DIR"], "run_ltv_with_param_noise.py", GRID_COLUMNS, plot_heatmaps),
                (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", CURVE_COLUMNS, plot_curves),
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", NN_COLUMNS, plot_nn)]
-    sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` (see the Makefile for its settings)",
+    # A producer is the command after `python `; the ones below close it and name the Makefile target.
+    sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` with the Makefile's settings, or `make data",
                  SWEEP_COLUMNS, plot_system_sweep) for folder in s["SYSTEM_SWEEP_DIRS"]]
-    systems = "run_ltv_with_param_noise.py --system=...` (`make systems` runs every system)"
-    sources += [(folder, systems, GRID_COLUMNS, plot_heatmaps) for folder in s["SYSTEM_GRID_DIRS"]]
-    sources += [(folder, systems.replace("run_ltv_with_param_noise", "run_ltv_dynamic_regret_curve_analysis"),
-                 CURVE_COLUMNS, plot_curves) for folder in s["SYSTEM_CURVE_DIRS"]]
+    sources += [(folder, f"run_ltv_with_param_noise.py --system=<name> --out_dir={folder}` or `make systems",
+                 GRID_COLUMNS, plot_heatmaps) for folder in s["SYSTEM_GRID_DIRS"]]
+    sources += [(folder, f"run_ltv_dynamic_regret_curve_analysis.py --system=<name> --out_dir={folder}` or "
+                 "`make systems", CURVE_COLUMNS, plot_curves) for folder in s["SYSTEM_CURVE_DIRS"]]
     plotted = 0
     for folder, producer, columns, plot in sources:
         path = Path(folder) / "results.csv"

@@ -52,7 +52,8 @@ def main(argv=None):
         if not path.is_file():
             print(f"skipping {path}: it does not exist (`make systems` makes it)")
             continue
-        plot(experiment.read_table(path, columns, "run_ltv_with_param_noise.py --system=...` (see the Makefile)"), s)
+        producer = f"run_ltv_with_param_noise.py --system=<name> --out_dir={folder}` or `make systems"
+        plot(experiment.read_table(path, columns, producer), s)
 
 
 def plot(table, s):

@@ -59,8 +59,8 @@ def validate(s):
 
 
 def _curve_producer(folder):
-    return (f"run_ltv_dynamic_regret_curve_analysis.py --out_dir={folder}` with the `--terminal_cost` "
-            "that folder is for (see the Makefile)")
+    return (f"run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=<the folder's> --out_dir={folder}` "
+            "or `make data")  # closes the command of read_table's message and names the Makefile target
 
 
 def step1(s, system, opt):
