@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "cvxpy", "clarabel", "tqdm")
+PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "cvxpy", "clarabel", "casadi", "tqdm")
 
 
 class ConfigError(ValueError):
