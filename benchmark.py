@@ -31,8 +31,6 @@ import pandas as pd
 import experiment
 import ltv_system
 import mpc
-import nonlinear_system
-import pendulum
 import run_ltv_with_param_noise as grid
 
 # -----------------------------------------------------------------------------------------------
@@ -91,21 +89,16 @@ def main(argv=None):
             print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
         difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
         rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "seconds": difference})
-    noise = (("full",), (s["CVXPY_NOISE_STRENGTH"],), (grid.SEEDS[0],))
-    swinging = pendulum.make_system(grid.EPISODE_LENGTH, grid.SYSTEM_SEED)
-    for k in s["CONSTRAINED_HORIZONS"]:
-        episodes = {
-            "nonlinear": lambda: nonlinear_system.run_nmpc(
-                system, s["NONLINEAR_GAMMA"], ltv_system.noisy_predictions(system, k, *noise),
-                nonlinear_system.predicted_gamma(s["NONLINEAR_GAMMA"], system.T, k, *noise),
-                u_max=s["CONSTRAINED_U_MAX"]),
-            "pendulum": lambda: pendulum.run_nmpc(
-                swinging, pendulum.noisy_predictions(swinging, k, *noise),
-                pendulum.predicted_gravity(swinging.T, k, *noise), u_max=s["CONSTRAINED_U_MAX"]),
-        }
-        for name, episode in episodes.items():
+    for name in ("nonlinear", "pendulum"):  # the settings of a grid script's --system=<name> --backend=ipopt
+        settings = {"SYSTEM": name, "BACKEND": "ipopt", "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"],
+                    "X_MAX": float("inf"), "NOISE_TYPES": ("full",), "NOISE_STRENGTHS": (s["CVXPY_NOISE_STRENGTH"],),
+                    "SEEDS": grid.SEEDS[:1], "SYSTEM_SEED": grid.SYSTEM_SEED, "VARIANT": grid.VARIANT,
+                    "TERMINAL_COST": "myopic"}
+        timed = experiment.make_system(settings, grid.EPISODE_LENGTH)
+        for k in s["CONSTRAINED_HORIZONS"]:
+            predictions = experiment.noisy_predictions(settings, timed, k, settings["SEEDS"])
             t0 = time.perf_counter()
-            rollout = episode()
+            rollout = experiment.run_online(settings, timed, predictions, False)
             rate = grid.EPISODE_LENGTH / (time.perf_counter() - t0)
             rows.append({"measurement": f"{name} ipopt solves per second, k = {k}", "seconds": rate})
             print(f"{name}, ipopt, k = {k:3d}: {rate:.0f} solves/s "

@@ -327,6 +327,14 @@ def read_table(path, columns, producer):
     return table
 
 
+def read_table_if_present(path, columns, producer):
+    """:func:`read_table`, or None with a message naming the run script when ``path`` does not exist."""
+    if not Path(path).is_file():
+        print(f"skipping {path}: it does not exist (run `python {producer}` to make it)")
+        return None
+    return read_table(path, columns, producer)
+
+
 def _git(*args):
     try:
         out = subprocess.run(["git", *args], capture_output=True, text=True, timeout=10,

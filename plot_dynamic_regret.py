@@ -192,11 +192,9 @@ def main(argv=None):
                  "`make systems", CURVE_COLUMNS, plot_curves) for folder in s["SYSTEM_CURVE_DIRS"]]
     plotted = 0
     for folder, producer, columns, plot in sources:
-        path = Path(folder) / "results.csv"
-        if not path.is_file():
-            print(f"skipping {path}: it does not exist (run `python {producer}` to make it)")
+        table = experiment.read_table_if_present(Path(folder) / "results.csv", columns + s["ACCOUNTINGS"], producer)
+        if table is None:
             continue
-        table = experiment.read_table(path, columns + s["ACCOUNTINGS"], producer)
         for accounting in s["ACCOUNTINGS"]:
             plot(table, accounting, s["FIGURE_DIR"])
         if plot is plot_nn:

@@ -48,12 +48,10 @@ def main(argv=None):
     columns = ("noise_type", "noise_strength", "horizon", "seed", "diverged") + s["DEFINITIONS"]
     plot(experiment.read_table(f"{s['PARAM_NOISE_DIR']}/results.csv", columns, "run_ltv_with_param_noise.py"), s)
     for folder in s["SYSTEM_GRID_DIRS"]:
-        path = Path(folder) / "results.csv"
-        if not path.is_file():
-            print(f"skipping {path}: it does not exist (`make systems` makes it)")
-            continue
         producer = f"run_ltv_with_param_noise.py --system=<name> --out_dir={folder}` or `make systems"
-        plot(experiment.read_table(path, columns, producer), s)
+        table = experiment.read_table_if_present(Path(folder) / "results.csv", columns, producer)
+        if table is not None:
+            plot(table, s)
 
 
 def plot(table, s):

@@ -104,13 +104,14 @@ def step3(s):
 
 
 def exponents(s):
+    columns = STEP3_COLUMNS + ("horizon_ratio", "terminal_cost")
+    tables = [experiment.read_table(Path(folder) / "results.csv", columns, _curve_producer(folder))
+              for folder in s["REGRET_CURVE_DIRS"]]
+    for folder in s["SYSTEM_CURVE_DIRS"]:
+        producer = f"run_ltv_dynamic_regret_curve_analysis.py --system=<name> --out_dir={folder}` or `make systems"
+        tables.append(experiment.read_table_if_present(Path(folder) / "results.csv", columns, producer))
     rows = []
-    systems = [folder for folder in s["SYSTEM_CURVE_DIRS"] if Path(folder, "results.csv").is_file()]
-    for folder in sorted(set(s["SYSTEM_CURVE_DIRS"]) - set(systems)):
-        print(f"exponents: skipping {folder}: no results.csv (`make systems` makes it)")
-    for folder in s["REGRET_CURVE_DIRS"] + tuple(systems):
-        curves = experiment.read_table(Path(folder) / "results.csv", STEP3_COLUMNS + ("horizon_ratio", "terminal_cost"),
-                                       _curve_producer(folder))
+    for curves in [table for table in tables if table is not None]:
         if "system" not in curves:  # results written before the system column existed
             curves["system"] = "ltv"
         ok = curves[~curves["diverged"]]
