@@ -471,6 +471,8 @@ class Predictions:
             check_finite("errors", self.errors)
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "scale", scale)
+        # The data the errors do not touch is the clipped base: clipped here once, not per offset.
+        object.__setattr__(self, "_clipped_base", _clip(base.copy(), self.layout))
 
     @property
     def T(self):
@@ -501,7 +503,8 @@ class Predictions:
             columns, values = slice(0, self.layout.size), self.errors[..., t0:t1, :, :]
         else:
             columns, values = None, None
-        return PredictionBlock(self.base, self.k, self.layout, t0, t1, columns, values, self.scale, self.batch_shape)
+        return PredictionBlock(self.base, self._clipped_base, self.k, self.layout, t0, t1, columns, values,
+                               self.scale, self.batch_shape)
 
     def blocks(self, max_bytes=None):
         """:meth:`block` of consecutive ranges of solves covering ``0..T-1``, in order.
@@ -544,6 +547,7 @@ class PredictionBlock:
     """
 
     base: np.ndarray
+    clipped_base: np.ndarray  # ``base`` with the diagonals clipped: the data outside ``columns``
     k: int
     layout: Layout
     t0: int
@@ -568,11 +572,17 @@ class PredictionBlock:
     def flat_offset(self, j):
         """:meth:`offset` as flat vectors ``[*batch_shape, active, size]``."""
         active = self.active(j)
-        z = np.broadcast_to(self.base[..., self.t0 + j: self.t0 + j + active, :],
-                            self.batch_shape + (active, self.layout.size)).copy()
-        if self.values is not None:
-            z[..., self.columns] += self.scale[..., None, None] * self.values[..., :active, j, :]
-        return _clip(z, self.layout)
+        rows = slice(self.t0 + j, self.t0 + j + active)
+        shape = self.batch_shape + (active, self.layout.size)
+        if self.values is None:
+            return np.broadcast_to(self.clipped_base[..., rows, :], shape).copy()
+        c = self.columns
+        z = np.empty(shape)
+        z[..., : c.start] = self.clipped_base[..., rows, : c.start]
+        z[..., c.stop:] = self.clipped_base[..., rows, c.stop:]
+        np.multiply(self.scale[..., None, None], self.values[..., :active, j, :], out=z[..., c])
+        z[..., c] += self.base[..., rows, c]
+        return _clip(z, self.layout, c)
 
     def offset(self, j):
         """Predicted fields of step ``t + j`` for the block's first :meth:`active` solves: ``[*batch_shape, active, ...]``."""
@@ -589,10 +599,13 @@ class PredictionBlock:
         return self.layout.fields(_clip(z, self.layout))
 
 
-def _clip(z, layout):
-    """Clip the Q, R and terminal-Q diagonals of flat data below at CLIP_MIN, in place."""
+def _clip(z, layout, columns=slice(None)):
+    """Clip the Q, R and terminal-Q diagonals of flat data (those in ``columns``) below at CLIP_MIN, in place."""
+    start, stop, _ = columns.indices(layout.size)
     for diagonal in layout.diagonals:
-        np.maximum(z[..., diagonal], CLIP_MIN, out=z[..., diagonal])
+        first = diagonal.start + diagonal.step * max(0, -(-(start - diagonal.start) // diagonal.step))
+        inside = slice(first, min(diagonal.stop, stop), diagonal.step)
+        np.maximum(z[..., inside], CLIP_MIN, out=z[..., inside])
     return z
 
 

@@ -101,11 +101,19 @@ def mat_t(X):
 
 
 def mat_add(X, Y):
-    return tuple(x + y for x, y in zip(X, Y))
+    return (X[0] + Y[0], X[1] + Y[1], X[2] + Y[2], X[3] + Y[3])
 
 
 def mat_sub(X, Y):
-    return tuple(x - y for x, y in zip(X, Y))
+    return (X[0] - Y[0], X[1] - Y[1], X[2] - Y[2], X[3] - Y[3])
+
+
+def vec_add(x, y):
+    return (x[0] + y[0], x[1] + y[1])
+
+
+def vec_sub(x, y):
+    return (x[0] - y[0], x[1] - y[1])
 
 
 def mat_inv(X):
@@ -119,9 +127,19 @@ def mat_entries(M):
     return (M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1])
 
 
+def entry_major(shape):
+    """A zero array of ``shape`` whose memory holds each entry of the last two axes contiguously.
+
+    The returned ``[..., r, c]`` array is a view of an ``[r, c, ...]`` block: the entry views of
+    :func:`mat_entries` are then contiguous, which the entry algebra needs to be fast.
+    """
+    lead, tail = shape[:-2], shape[-2:]
+    return np.moveaxis(np.zeros(tail + lead), (0, 1), (-2, -1))
+
+
 def mat_stack(entries):
-    """Matrices ``[..., 2, 2]`` from their entry tuple."""
-    M = np.empty(np.broadcast_shapes(*(np.shape(e) for e in entries)) + (2, 2))
+    """Matrices ``[..., 2, 2]`` from their entry tuple (entry-major memory, :func:`entry_major`)."""
+    M = entry_major(np.broadcast_shapes(*(np.shape(e) for e in entries)) + (2, 2))
     M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1] = entries
     return M
 
@@ -132,19 +150,19 @@ def _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c):
     p, xbar, c = ((v[..., 0], v[..., 1]) for v in (p, xbar, c))
     BtP = mat_mul(mat_t(Bd), P)
     H_inv = mat_inv(mat_add(R, mat_mul(BtP, Bd)))
-    g = mat_add(mat_vec(P, c), p)
+    g = vec_add(mat_vec(P, c), p)
     K = mat_mul(H_inv, mat_mul(BtP, Ad))
     kff = mat_vec(H_inv, mat_vec(mat_t(Bd), g))
     Acl = mat_sub(Ad, mat_mul(Bd, K))
     P_new = mat_add(Q, mat_mul(mat_mul(mat_t(Ad), P), Acl))
     off_diagonal = 0.5 * (P_new[1] + P_new[2])  # keep P symmetric against round-off
     P_new = (P_new[0], off_diagonal, off_diagonal, P_new[3])
-    p_new = mat_sub(mat_vec(mat_t(Acl), g), mat_vec(Q, xbar))
+    p_new = vec_sub(mat_vec(mat_t(Acl), g), mat_vec(Q, xbar))
     return mat_stack(K), _vec_stack(kff), mat_stack(P_new), _vec_stack(p_new)
 
 
 def _vec_stack(entries):
-    v = np.empty(np.shape(entries[0]) + (2,))
+    v = np.moveaxis(np.empty((2,) + np.shape(entries[0])), 0, -1)
     v[..., 0], v[..., 1] = entries
     return v
 
@@ -197,8 +215,8 @@ def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
         size = block.t1 - block.t0
         P_end = np.broadcast_to(P_end, block.batch_shape + (size, n, n))
         p_end = np.broadcast_to(p_end, block.batch_shape + (size, n))
-        P = np.zeros(block.batch_shape + (size, n, n))
-        p = np.zeros(block.batch_shape + (size, n))
+        P = entry_major(block.batch_shape + (size, n, n))  # the 2x2 entry algebra reads contiguous entries
+        p = np.moveaxis(np.zeros((n,) + block.batch_shape + (size,)), 0, -1)
         for j in range(k - 1, -1, -1):
             active = block.active(j)
             if active == 0:

@@ -215,3 +215,16 @@ def test_inconsistent_data_is_refused_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         ls.LTVSystem(**data, variant="published", system_seed=0)
     assert ls.LTVSystem(**_data(), variant="published", system_seed=0).layout == ls.Layout(3, 2)
+
+
+@pytest.mark.parametrize("n, m", [(1, 1), (2, 2), (3, 2), (5, 4)])
+def test_clip_of_a_column_range_clips_exactly_the_diagonal_entries_inside_it(n, m):
+    layout = ls.Layout(n, m)
+    diagonal = np.concatenate([np.arange(layout.size)[d] for d in layout.diagonals])
+    for start in range(layout.size + 1):
+        for stop in range(start, layout.size + 1):
+            z = np.zeros((1, layout.size))
+            ls._clip(z, layout, slice(start, stop))
+            expected = np.zeros(layout.size)
+            expected[diagonal[(diagonal >= start) & (diagonal < stop)]] = ls.CLIP_MIN
+            assert np.array_equal(z[0], expected), (start, stop)
