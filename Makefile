@@ -19,12 +19,15 @@ data: .venv/installed
 	$(PYTHON) run_regret_vs_system.py
 	$(PYTHON) run_regret_vs_system.py --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=data/regret_vs_gamma
 	$(PYTHON) run_best_horizon.py
+	$(PYTHON) run_adaptive_horizon.py
+	$(PYTHON) run_adaptive_horizon.py --episode_length=1000000 --out_dir=data/adaptive_horizon_1e6
 
 figures: data
 	$(PYTHON) plot_dynamic_regret.py
 	$(PYTHON) plot_per_step_error.py
 	$(PYTHON) plot_perturbation_analysis.py
 	$(PYTHON) plot_best_horizon.py
+	$(PYTHON) plot_adaptive_horizon.py
 
 # The grid and curve studies of the constrained, nonlinear and pendulum systems, and their figures
 # beside the LTV ones (the six studies took 106 minutes of wall time here on one core; each sweep now

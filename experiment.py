@@ -395,6 +395,7 @@ _GRIDS = {
         "train_steps": s["TRAIN_CHECKPOINTS"], "horizon": s["HORIZONS"]},
     ("run_ltv_with_nn_predictions.py", "training.csv"): lambda s: {"step": range(max(s["TRAIN_CHECKPOINTS"]) + 1)},
     ("run_perturbation_analysis.py", "decay.csv"): lambda s: {"lag": range(s["EPISODE_LENGTH"])},
+    ("run_adaptive_horizon.py", "results.csv"): lambda s: _adaptive_grid(s),
     ("run_best_horizon.py", "k_star.csv"): lambda s: {
         "episode_length": s["EPISODE_LENGTHS"], "noise_type": s["NOISE_TYPES"], "noise_strength": s["NOISE_STRENGTHS"]},
     ("run_perturbation_analysis.py", "decay_fits.csv"): lambda s: {
@@ -402,6 +403,15 @@ _GRIDS = {
     ("run_perturbation_analysis.py", "step2.csv"): lambda s: {
         "noise_strength": s["NOISE_STRENGTHS"], "horizon": s["HORIZONS"], "seed": s["SEEDS"]},
 }
+
+
+def _adaptive_grid(s):
+    import adaptive
+
+    return {"controller": tuple(adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])), "noise_type": s["NOISE_TYPES"],
+            "noise_strength": s["NOISE_STRENGTHS"], "seed": s["SEEDS"], "episode": range(s["EPISODES"])}
+
+
 # Tables whose rows depend on other tables, not on the settings: their key columns, never empty.
 _KEYS = {
     ("run_perturbation_analysis.py", "step3.csv"):
@@ -513,6 +523,34 @@ def read_table(path, columns, producer):
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
     return table
+
+
+def read_arrays(folder, names, rows, producer):
+    """The arrays ``names`` of ``folder/trajectories.npz``, each with ``rows`` rows (its table's), or
+    exit with status 2 and a one-line message naming the file and the command that remakes it."""
+    path = Path(folder) / "trajectories.npz"
+    remake = f"remake it with `python {producer}`"
+    try:
+        if not path.is_file():
+            raise DataError(f"{path} does not exist: run `python {producer}` first")
+        digest = (read_settings(path.parent).get("results") or {}).get("files", {}).get(path.name)
+        if digest is not None and file_digest(path) != digest:
+            raise DataError(f"{path} does not match the checksum in its settings.json (changed or truncated "
+                            f"since it was written): {remake}")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in names if name in data.files}
+        except (OSError, ValueError) as error:
+            raise DataError(f"{path} is not a readable .npz ({type(error).__name__}): {remake}") from None
+        for name in names:
+            if name not in arrays:
+                raise DataError(f"{path} lacks the array {name!r}: {remake}")
+            if arrays[name].shape[:1] != (rows,):
+                raise DataError(f"{path}: {name!r} has {arrays[name].shape[0]} rows, its table {rows}: {remake}")
+    except DataError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return arrays
 
 
 def makefile_command(script, folder, target):

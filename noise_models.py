@@ -21,6 +21,10 @@ which data carries them; a model supports some of the types (:data:`REGISTRY`).
   nonlinear systems' predicted gamma, drawn apart, keeps its "iid" errors).
 
 A model is named by ``NAME`` or, for a model with a parameter, ``NAME:VALUE`` (:func:`parse`).
+A model may also give ``error_covariance(k, n, parameter)``, the second moments of one solve's unit
+errors of w across its lookaheads (``adaptive``'s oracle-statistics needs them; decaying errors
+are not stationary and have none).
+
 Every model is an error source of ``ltv_system.Predictions`` (``T, k, columns, batch_shape,
 solves(t0, t1)``) built by ``REGISTRY[name].draws(system, k, noise_types, seeds, draw_entries,
 parameter)``; adding a model is one class and one registry line.
@@ -42,6 +46,11 @@ class Iid:
     @staticmethod
     def draws(system, k, noise_types, seeds, draw_entries, parameter=None):
         return ltv_system.ErrorDraws(noise_types, seeds, system.T, k, system.layout, draw_entries)
+
+    @staticmethod
+    def error_covariance(k, n, parameter=None):
+        """Second moments of one solve's unit errors of w, ``[k, k, n, n]``: independent U(-1, 1), 1/3."""
+        return np.eye(k)[:, :, None, None] * np.eye(n) / 3.0
 
 
 @dataclass(frozen=True)
@@ -120,6 +129,12 @@ class Cumulative:
             e.append(rng.uniform(-1.0, 1.0, size=(n, system.T)).T)
         columns = system.layout.slices["w"]  # contiguous: adding the errors is a view
         return CumulativeDraws(tuple(noise_types), np.array(e).reshape(len(seeds), system.T, n), k, columns)
+
+    @staticmethod
+    def error_covariance(k, n, parameter=None):
+        """Second moments of one solve's unit errors of w, ``[k, k, n, n]``: ``(min(i, j) + 1) / 3``."""
+        shared = np.minimum.outer(np.arange(k), np.arange(k)) + 1.0  # lookaheads i, j share e_t..e_{t+min}
+        return shared[:, :, None, None] * np.eye(n) / 3.0
 
 
 REGISTRY = {"iid": Iid, "cumulative": Cumulative, "decaying": Decaying}  # name -> model

@@ -23,6 +23,8 @@ of the script (its UPPER_CASE constants after the overrides, checked)::
                                               when ``s`` asks for what the system cannot do
     DEFAULTS                                  optional: settings (name -> value) the system takes unless they
                                               are given on the command line, e.g. its own seeds
+    disturbance_covariance(s)                 optional: E[w_t w_t'], w iid over time (run_adaptive_horizon.py's
+                                              oracle-statistics controller needs it)
 
 ``experiment.check_system`` refuses a module that lacks a part, and data of inconsistent shapes
 (built for T = 2: ``LTVSystem`` checks every field), before any work. The data ``make_system``

@@ -46,6 +46,11 @@ def matrices():
     return A, B, Q, R, solve_discrete_are(A, B, Q, R)
 
 
+def disturbance_covariance(s):
+    """Second moments of w_t, iid over time (``adaptive``'s oracle-statistics): ``W_MAG^2 / 3 I``."""
+    return W_MAG ** 2 / 3.0 * np.eye(4)
+
+
 def make_system(s, T):
     """The data of ``T`` steps; w from ``RandomState(SYSTEM_SEED)`` (module docstring)."""
     A, B, Q, R, P = matrices()

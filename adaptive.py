@@ -1,0 +1,615 @@
+"""Online controllers that choose the prediction horizon or how far to trust the predictions.
+
+The setting (the GAPS/BAPS benchmark of Lin, Preiss, Anand, Li, Yue, Wierman, NeurIPS 2023): a
+time-invariant LQ system ``x+ = A x + B u + w_t`` with cost ``sum x'Qx + u'Ru + x_T' P x_T``, P
+the DARE matrix, and at every step t predictions ``what[t, i]`` of ``w_{t+i}``, i < K (the largest
+horizon of HORIZONS; none past T). Every controller here applies
+
+    u_t = -K_lqr x_t - sum_{i<K} M_i wtilde[t, i],      M_i = (R + B'PB)^-1 B' (F')^i P,
+
+with F = A - B K_lqr and ``wtilde`` its own reading of the predictions: MPC of horizon k with the
+terminal cost P is ``wtilde = what`` for i < k and 0 beyond (exact, also where the window is cut
+at T), OPT is ``wtilde = w`` for every i < T - t. So the regret has an exact form: with
+``delta_t = sum_i (F')^i P (wtilde[t, i] - w_{t+i})`` (i over the whole remaining episode),
+
+    cost - cost(OPT) = sum_t delta_t' H delta_t,      H = B (R + B'PB)^-1 B',
+
+which the project's own rules use as their objective.
+
+Controllers (:data:`REGISTRY`, one name each, ``fixed-<k>`` with its horizon):
+
+- ``fixed-<k>``: MPC of horizon k (k = 0: the LQR law).
+- ``best-fixed``: not a controller but the baseline, per seed the fixed horizon of HORIZONS with
+  the least cost in hindsight (:func:`run_all` adds it).
+- ``baps``: EXP3 over the horizons 0..K in batches, as the published code runs it: batch
+  ``2 (C/(1-rho))^(2/3) (T/(N log N))^(1/3)`` and rate ``(C/(1-rho) N T^2)^(-1/3) (log N)^(2/3)``
+  (N = K + 1 arms, ``||F^j|| <= C rho^j``), loss of a batch its summed stage cost scaled by
+  ``1 / max_k (cost of fixed-k / T)`` (a scale that code takes from the fixed horizons' costs in
+  hindsight), arms drawn by ``numpy.random.default_rng(1).choice``.
+- ``gaps``: a trust ``theta_i in [0, 1]`` per lookahead (``wtilde = theta * what``), from 0, by
+  online gradient descent on the stage cost (the same scale) with the gradient through the last
+  ``L = int(log T / (2 log(1/rho)) + 1)`` inputs, rate ``(1-rho)^(5/2) / sqrt(T)``, projected on
+  [0, 1]. ``gaps-final``: its final trusts replayed from the start (the code's "GAPS rerun").
+- ``self-tuning-lambda`` (Li et al., SIGMETRICS 2022): one trust lambda_t for all predictions,
+  follow-the-leader ``clip(sum_s eta_s' H etahat_s / sum_s etahat_s' H etahat_s, 0, 1)`` with
+  ``eta_s = sum_i (F')^i P w_{s+i}`` (and ``etahat_s`` with the predictions of solve s) over the
+  steps revealed by t; lambda = 1 until two steps are revealed.
+- ``oracle-statistics``: the limit line. It knows the second moments of w and of the errors (the
+  system's ``disturbance_covariance``, the noise model's ``error_covariance``) and applies the
+  best linear estimate of ``w_{t..t+K-1}`` from the prediction vector of solve t (certainty
+  equivalence): the best linear controller with these predictions.
+- Own rules, told neither eps nor the error model (they see the predictions and, one step late,
+  the true w from the observed transition):
+  ``plugin-horizon`` (a): the horizon whose exact regret form above, with the second moments of
+  the revealed errors and disturbances estimated online, is least; re-chosen every REFIT steps.
+  ``least-squares`` (b): online least squares of each revealed ``w_{s..s+K-1}`` on the prediction
+  vector of solve s (ridge towards full trust), refitted every REFIT steps; certainty equivalence
+  on the corrected predictions. It converges to ``oracle-statistics``.
+
+A controller is one object per seed that runs episodes one after another and keeps what it
+learned between them (:meth:`run`). Everything but ``gaps`` is a closed loop with an input
+sequence known before the states, computed in blocks (:func:`rollout`); ``gaps`` steps once per
+step, its sensitivities computed ahead.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+REFIT = 100  # steps between refits of the own rules' estimates
+RIDGE = 1e-6  # ridge weight of the least-squares correction, relative to the mean squared prediction
+TRACE_POINTS = 200  # times at which a row's chosen horizon and trusts are kept (results' arrays)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The time-invariant LQ data a controller knows, and what follows from it."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+
+    def __post_init__(self):
+        P = solve_discrete_are(self.A, self.B, self.Q, self.R)
+        S = self.R + self.B.T @ P @ self.B
+        K = np.linalg.solve(S, self.B.T @ P @ self.A)
+        for name, value in {"P": P, "K": K, "F": self.A - self.B @ K, "S": S,
+                            "H": self.B @ np.linalg.solve(S, self.B.T)}.items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def of(cls, system):
+        """The plant of an ``ltv_system.LTVSystem`` that is time-invariant, discrete and regulated to 0."""
+        if system.variant != "paper-text":
+            raise ValueError("the adaptive controllers need a discrete system (variant 'paper-text')")
+        fields = {"A": system.A, "B": system.B, "Q": system.Q[:-1], "R": system.R}
+        varying = [name for name, M in fields.items() if np.ptp(M, axis=0).max() > 0]
+        if varying or np.any(system.xbar):
+            raise ValueError(f"the adaptive controllers need a time-invariant system with target 0; "
+                             f"{', '.join(varying) or 'xbar'} varies")
+        plant = cls(*(M[0].copy() for M in fields.values()))
+        if not np.allclose(system.Q[-1], plant.P, rtol=1e-9, atol=1e-12):
+            raise ValueError("the adaptive controllers need the terminal cost P of the DARE (TERMINAL_COST dare)")
+        return plant
+
+    def gains(self, K):
+        """``M [K, m, n]``: ``M_i = S^-1 B' (F')^i P``, the feedforward gain of lookahead i."""
+        G, out = self.P, []
+        for _ in range(K):
+            out.append(np.linalg.solve(self.S, self.B.T @ G))
+            G = self.F.T @ G
+        return np.array(out).reshape((K,) + self.B.T.shape)
+
+    def contraction(self, powers=100):
+        """``(rho, C)`` with ``||F^j|| <= C rho^j``: spectral radius, max of the first ``powers`` ratios."""
+        rho = np.abs(np.linalg.eigvals(self.F)).max()
+        norms, Fj = [], np.eye(len(self.F))
+        for _ in range(powers):
+            norms.append(np.linalg.norm(Fj, 2))
+            Fj = self.F @ Fj
+        return rho, float(np.max(np.array(norms) / rho ** np.arange(powers)))
+
+
+def rollout(F, d, x0=None, block=32):
+    """States of ``x_{t+1} = F x_t + d_t`` from ``x_0 = x0`` (0): ``x [T+1, n, ...]`` for ``d [T, n, ...]``.
+
+    Exact up to round-off and fast: the steps are taken in blocks of ``block``; the response of a
+    block to its own d is one product with the block's Toeplitz matrix of F's powers for all
+    blocks at once, the recursion runs over the blocks' end states only, and the response to every
+    block's start state is again one product.
+    """
+    T, n, rest = d.shape[0], d.shape[1], d.shape[2:]
+    L = max(1, min(block, T))
+    r = int(np.prod(rest))
+    toeplitz, powers = _block_operators(F, L)
+    blocks = -(-T // L)
+    padded = np.zeros((blocks * L, n, r))
+    padded[:T] = d.reshape(T, n, r)
+    flat = padded.reshape(blocks, L * n, r).transpose(1, 0, 2).reshape(L * n, blocks * r)
+    forced = (toeplitz @ flat).reshape(L, n, blocks, r)  # response to the block's own d, from 0
+    starts = np.empty((blocks, n, r))
+    starts[0] = 0.0 if x0 is None else np.asarray(x0, dtype=float).reshape(n, r)
+    FL = powers[L - 1]
+    for b in range(1, blocks):
+        starts[b] = FL @ starts[b - 1] + forced[L - 1, :, b - 1]
+    free = (powers.reshape(L * n, n) @ starts.transpose(1, 0, 2).reshape(n, blocks * r)).reshape(L, n, blocks, r)
+    states = (free + forced).transpose(2, 0, 1, 3).reshape(blocks * L, n, r)[:T]
+    x = np.empty((T + 1, n, r))
+    x[0], x[1:] = starts[0], states
+    return x.reshape((T + 1, n) + rest)
+
+
+_OPERATORS = {}  # (F, block) -> the block's Toeplitz matrix and F's powers (rollout), a few kept
+
+
+def _block_operators(F, L):
+    """``(toeplitz [L n, L n], powers [L, n, n])``: ``powers[j] = F^(j+1)``; ``toeplitz`` maps a block's d to its states."""
+    key = (F.tobytes(), F.shape, L)
+    if key not in _OPERATORS:
+        n = F.shape[0]
+        powers = [np.eye(n)]
+        for _ in range(L):
+            powers.append(F @ powers[-1])
+        powers = np.array(powers)  # [L + 1, n, n]
+        lag = np.arange(L)[:, None] - np.arange(L)[None, :]  # state j + 1 of the block responds to d_i, i <= j
+        toeplitz = (powers[np.maximum(lag, 0)] * (lag >= 0)[:, :, None, None]).transpose(0, 2, 1, 3)
+        if len(_OPERATORS) >= 16:
+            _OPERATORS.clear()
+        _OPERATORS[key] = toeplitz.reshape(L * n, L * n), powers[1:]
+    return _OPERATORS[key]
+
+
+def cost_to_go_inputs(plant, w):
+    """OPT's feedforward: ``v_t = sum_{i >= 0} (F')^i P w_{t+i}`` over the episode, ``[T, n]``."""
+    backward = rollout(plant.F.T, w[::-1] @ plant.P)  # v_t = P w_t + F' v_{t+1}, run from t = T-1 down
+    return backward[1:][::-1]
+
+
+@dataclass
+class Episode:
+    """One episode: the plant, true disturbances ``w [T, n]`` and predictions ``what [T, K, n]`` (0 past T)."""
+
+    plant: Plant
+    w: np.ndarray
+    what: np.ndarray
+    _fixed: dict = field(default_factory=dict, repr=False)  # horizon -> (x, u, cost, f) of fixed-k, computed once
+
+    def fixed_run(self, k):
+        """``(x [T+1, n], u [T, m], f [T, m], cost)`` of MPC with horizon k, computed once per episode."""
+        if k not in self._fixed:
+            M = self.plant.gains(max(k, 1))
+            f = -np.einsum("tin,imn->tm", self.what[:, :k], M[:k]) if k else np.zeros((self.T, M.shape[1]))
+            self._fixed[k] = closed_loop(self, f) + (f,)
+        x, u, cost, f = self._fixed[k]
+        return x, u, f, cost
+
+    def fixed(self, k):
+        """``(u [T, m], cost)`` of MPC with horizon k (:class:`Fixed`)."""
+        x, u, f, cost = self.fixed_run(k)
+        return u, cost
+
+    def fixed_cost(self, k):
+        return self.fixed_run(k)[3]
+
+    @property
+    def T(self):
+        return self.w.shape[0]
+
+    @property
+    def K(self):
+        return self.what.shape[1]
+
+
+def closed_loop(episode, f):
+    """States, inputs and cost of ``u_t = -K_lqr x_t + f_t`` (``f [T, m]``), from x_0 = 0."""
+    p = episode.plant
+    x = rollout(p.F, f @ p.B.T + episode.w)
+    u = f - x[:-1] @ p.K.T
+    return x, u, stage_costs(p, x, u).sum() + x[-1] @ p.P @ x[-1]
+
+
+def stage_costs(plant, x, u):
+    """``x_t'Q x_t + u_t'R u_t`` for t < T."""
+    return ((x[:-1] @ plant.Q) * x[:-1]).sum(axis=1) + ((u @ plant.R) * u).sum(axis=1)
+
+
+def feedforward(episode, wtilde):
+    """``f_t = -sum_i M_i wtilde[t, i]`` for ``wtilde [T, K, n]``."""
+    T, K, n = wtilde.shape
+    M = episode.plant.gains(K)  # [K, m, n]
+    return -(wtilde.reshape(T, K * n) @ M.transpose(0, 2, 1).reshape(K * n, -1))
+
+
+def opt_cost(episode):
+    """Cost of OPT, the offline optimum with the true w."""
+    p = episode.plant
+    f = -cost_to_go_inputs(p, episode.w) @ np.linalg.solve(p.S, p.B.T).T
+    return closed_loop(episode, f)[2]
+
+
+def trace_times(T):
+    """The steps at which a controller's horizon and trusts are kept: TRACE_POINTS, evenly spread."""
+    return np.unique(np.linspace(0, T - 1, TRACE_POINTS).round().astype(int))
+
+
+@dataclass
+class Outcome:
+    """What one episode of a controller gives: its cost and inputs, its horizon / trusts at :func:`trace_times`."""
+
+    cost: float
+    u: np.ndarray  # [T, m] the applied inputs
+    horizon: np.ndarray  # [points] the horizon in force (NaN: the controller does not pick one)
+    trust: np.ndarray  # [points, K] the trust of every lookahead (NaN: not a per-lookahead trust)
+
+
+def _masked(K, k):
+    return (np.arange(K) < k).astype(float)
+
+
+class Fixed:
+    """MPC of a fixed horizon k (module docstring)."""
+
+    def __init__(self, k, K, context):
+        if not 0 <= k <= K:
+            raise ValueError(f"fixed-{k}: the horizon must be within 0..{K}, the largest of HORIZONS")
+        self.k = k
+
+    def run(self, episode):
+        times = trace_times(episode.T)
+        u, cost = episode.fixed(self.k)
+        return Outcome(cost, u, np.full(times.size, float(self.k)),
+                       np.tile(_masked(episode.K, self.k), (times.size, 1)))
+
+
+def cost_scale(episode):
+    """The published code's scale of stage costs: 1 / max over horizons 0..K of (cost of fixed-k) / T."""
+    return episode.T / max(episode.fixed_cost(k) for k in range(episode.K + 1))
+
+
+class Baps:
+    """EXP3 over the horizons 0..K in batches (module docstring)."""
+
+    def __init__(self, K, context):
+        self.arms = K + 1
+        self.rng = np.random.default_rng(1)
+        self.y = np.ones(self.arms)  # EXP3 weights, kept between episodes
+
+    def run(self, episode):
+        p, T, arms = episode.plant, episode.T, self.arms
+        rho, C = p.contraction()
+        growth = C / (1.0 - rho)
+        batch = int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3))
+        rate = (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+        scale = cost_scale(episode)
+        # Within a batch the state is that of the arm's fixed horizon run from 0, y_t, plus the
+        # response to the difference at the batch's start: x_t = y_t + F^(t - t0) (x_t0 - y_t0).
+        runs = [episode.fixed_run(k) for k in range(arms)]
+        n = p.A.shape[0]
+        powers = [np.eye(n)]
+        for _ in range(batch):
+            powers.append(p.F @ powers[-1])
+        powers = np.array(powers).reshape(-1, n)  # [(batch + 1) n, n]
+        x, u = np.zeros((T + 1, n)), np.zeros((T, p.B.shape[1]))
+        arm_at = np.zeros(T, int)
+        t = 0
+        while t < T:
+            self.y /= self.y.sum()
+            arm = self.rng.choice(arms, p=self.y)
+            end = min(t + batch, T)
+            y, _, f, _ = runs[arm]
+            x[t: end + 1] = y[t: end + 1] + (powers[: (end - t + 1) * n] @ (x[t] - y[t])).reshape(-1, n)
+            u[t:end] = f[t:end] - x[t:end] @ p.K.T
+            arm_at[t:end] = arm
+            if end - t == batch and end < T:  # a full batch is fed back; the last partial one is not
+                loss = scale * stage_costs(p, x[t: end + 1], u[t:end]).sum()
+                self.y[arm] *= np.exp(-rate * loss / self.y[arm])
+            t = end
+        cost = stage_costs(p, x, u).sum() + x[-1] @ p.P @ x[-1]
+        times = trace_times(T)
+        horizon = arm_at[times].astype(float)
+        return Outcome(cost, u, horizon, (np.arange(episode.K)[None, :] < horizon[:, None]).astype(float))
+
+
+class Gaps:
+    """Online gradient descent on per-lookahead trusts (module docstring)."""
+
+    def __init__(self, K, context):
+        self.theta = np.zeros(K)  # kept between episodes
+        self.final = None
+
+    def run(self, episode):
+        p, T, K = episode.plant, episode.T, episode.K
+        rho, _ = p.contraction()
+        rate = (1.0 - rho) ** 2.5 / np.sqrt(T)
+        L = int(np.log(T) / (2.0 * np.log(1.0 / rho)) + 1)
+        scale = cost_scale(episode)
+        M = p.gains(K)
+        Phi = -np.einsum("imn,tin->tmi", M, episode.what)  # du_t / dtheta [T, m, K]
+        BPhi = np.einsum("am,tmi->tai", p.B, Phi)  # [T, n, K]
+        # dx_t/dtheta through the last L inputs: S_t = sum_{j=1..L} F^(j-1) B Phi_{t-j}.
+        full = rollout(p.F, BPhi)  # [T+1, n, K], all inputs
+        S = full[:-1].copy()
+        S[L:] -= np.einsum("ab,tbi->tai", np.linalg.matrix_power(p.F, L), full[: T - L])
+        # The gradient of the scaled stage cost, G_t = x_t' Gx_t + theta_t' Gth_t (u_t = Phi_t theta - K x_t).
+        Qs, Rs = 2 * scale * p.Q, 2 * scale * p.R
+        RK = Rs @ p.K
+        Gx = (Qs + p.K.T @ RK) @ S - RK.T @ Phi  # [T, n, K]
+        Gth = Phi.transpose(0, 2, 1) @ (Rs @ Phi - RK @ S)  # [T, K, K]
+        n = p.A.shape[0]
+        # One step on z = (x_t, theta_t): theta_{t+1} = clip(theta_t - z' Gz_t), x_{t+1} = Z_t z + w_t.
+        Gz = rate * np.concatenate([Gx, Gth], axis=1)  # [T, n + K, K]
+        Z = np.concatenate([np.broadcast_to(p.F, (T, n, n)), BPhi], axis=2)  # [T, n, n + K]
+        zs = np.zeros((T + 1, n + K))
+        zs[0, n:] = self.theta
+        w, dot, low, high = episode.w, np.dot, np.maximum, np.minimum
+        for t in range(T):
+            z, z_next = zs[t], zs[t + 1]
+            z_next[n:] = high(low(z[n:] - dot(z, Gz[t]), 0.0), 1.0)
+            z_next[:n] = dot(Z[t], z) + w[t]
+        xs, thetas, theta, x = zs[:, :n], zs[:-1, n:], zs[-1, n:], zs[-1, :n]
+        times = trace_times(T)
+        trust = np.empty((times.size, K))
+        u = np.einsum("tmi,ti->tm", Phi, thetas) - xs[:-1] @ p.K.T
+        cost = stage_costs(p, xs, u).sum() + x @ p.P @ x
+        trust[:] = thetas[times]
+        self.theta = self.final = theta
+        return Outcome(cost, u, np.full(times.size, np.nan), trust)
+
+
+def _impacts(plant, values):
+    """``sum_{i<d} (F')^i P values[t, i]`` for every d = 1..K: ``[K, T, n]`` (prefix sums over lookaheads)."""
+    G, total, out = plant.P, 0.0, []
+    for i in range(values.shape[1]):
+        total = total + values[:, i] @ G.T
+        out.append(total)
+        G = plant.F.T @ G
+    return np.array(out)
+
+
+class SelfTuningLambda:
+    """One trust for all predictions, follow-the-leader (module docstring)."""
+
+    def __init__(self, K, context):
+        self.numerator = self.denominator = 0.0  # sums of the episodes before, kept
+
+    def run(self, episode):
+        p, T, K = episode.plant, episode.T, episode.K
+        eta, etahat = _impacts(p, _windows(episode)), _impacts(p, episode.what)  # [K, T, n]
+        inner = ((eta @ p.H) * etahat).sum(axis=-1)  # [K, T]
+        square = ((etahat @ p.H) * etahat).sum(axis=-1)
+        # At step t the solves s < t are revealed to d = min(K, t - s) steps of their window.
+        # At step t (w_0..w_{t-1} revealed) solve s < t is known to d = min(K, t - s) lookaheads.
+        full_num = np.concatenate([[0.0], np.cumsum(inner[K - 1])])
+        full_den = np.concatenate([[0.0], np.cumsum(square[K - 1])])
+        t = np.arange(T)
+        complete = np.maximum(t - K + 1, 0)  # the solves s <= t - K
+        num, den = self.numerator + full_num[complete], self.denominator + full_den[complete]
+        for d in range(1, K):  # the solve s = t - d, known to d lookaheads
+            num[d:] += inner[d - 1, : T - d]
+            den[d:] += square[d - 1, : T - d]
+        learned = (t >= 2) | (self.denominator > 0)
+        lam = np.ones(T)
+        np.divide(num, den, out=lam, where=learned & (den > 0))
+        lam = np.clip(lam, 0.0, 1.0)
+        _, u, cost = closed_loop(episode, feedforward(episode, episode.what * lam[:, None, None]))
+        self.numerator += full_num[-1]
+        self.denominator += full_den[-1]
+        times = trace_times(T)
+        return Outcome(cost, u, np.full(times.size, np.nan), np.tile(lam[times, None], (1, K)))
+
+
+def predicted_disturbances(system, draws, eps, block=2**16):
+    """``what [T, K, n]``: ``w_{t+i} + eps * errors`` of every solve t and lookahead i < K, 0 past T.
+
+    ``draws``: an error source of ``noise_models`` for one episode of ``system`` (batch
+    ``[1, 1, 1]``) with noise type "disturbance" or "none", e.g.
+    ``noise_models.draws(model, system, K, ("disturbance",), (seed,))``; taken ``block`` solves at a time.
+    """
+    w, K = system.w, draws.k
+    T, n = w.shape
+    if draws.columns not in (system.layout.slices["w"], slice(0, 0)):
+        raise ValueError("the adaptive controllers read predictions of w only: errors on other data are not supported")
+    lookahead = np.arange(K)[None, :]
+    out = np.zeros((T, K, n))
+    for t0 in range(0, T, block):
+        t1 = min(t0 + block, T)
+        steps = np.arange(t0, t1)[:, None] + lookahead
+        inside = steps < T
+        errors = draws.solves(t0, t1).reshape(t1 - t0, K, -1) if draws.columns.stop else 0.0
+        out[t0:t1] = np.where(inside[..., None], w[np.minimum(steps, T - 1)] + eps * errors, 0.0)
+    return out
+
+
+def _windows(episode):
+    """The true ``w_{t..t+K-1}`` of every solve, ``[T, K, n]`` (0 past T)."""
+    T, K = episode.T, episode.K
+    lookahead = np.arange(T)[:, None] + np.arange(K)[None, :]
+    return np.where((lookahead < T)[..., None], episode.w[np.minimum(lookahead, T - 1)], 0.0)
+
+
+class OracleStatistics:
+    """The best linear estimate of the window from the prediction vector, with the exact statistics."""
+
+    def __init__(self, K, context):
+        if context is None or context.get("covariance") is None:
+            raise ValueError("oracle-statistics needs the exact second moments of w and of the errors: the "
+                             "system's disturbance_covariance and the noise model's error_covariance")
+        Cw, Ce = context["covariance"]  # [n, n], [K, K, n, n] (lookahead, lookahead, entry, entry)
+        n = Cw.shape[0]
+        Cww = np.kron(np.eye(K), Cw)  # w iid over time
+        Cee = Ce.transpose(0, 2, 1, 3).reshape(K * n, K * n)
+        self.gain = np.linalg.solve(Cww + Cee, Cww).T  # E[window | prediction vector] = gain @ prediction
+
+    def run(self, episode):
+        T, K, n = episode.T, episode.K, episode.w.shape[1]
+        wtilde = _corrected(episode.what, self.gain, K, n)
+        _, u, cost = closed_loop(episode, feedforward(episode, wtilde))
+        times = trace_times(T)
+        return Outcome(cost, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
+
+
+def _corrected(what, gain, K, n):
+    """``gain @ prediction vector`` of every solve; lookaheads past T stay 0."""
+    T = what.shape[0]
+    out = (what.reshape(T, K * n) @ gain.T).reshape(T, K, n)
+    out[np.arange(T)[:, None] + np.arange(K)[None, :] >= T] = 0.0
+    return out
+
+
+class LeastSquares:
+    """Own rule (b): online least squares of the revealed windows on the prediction vectors."""
+
+    def __init__(self, K, context):
+        self.gram = self.cross = None  # sums over the solves seen so far, kept between episodes
+
+    def run(self, episode):
+        T, K, n = episode.T, episode.K, episode.w.shape[1]
+        X = episode.what.reshape(T, K * n)
+        Y = _windows(episode).reshape(T, K * n)
+        if self.gram is None:
+            self.gram, self.cross = np.zeros((K * n, K * n)), np.zeros((K * n, K * n))
+        wtilde = episode.what.copy()
+        gram, cross = self.gram.copy(), self.cross.copy()
+        seen = 0  # solves s < seen are in the sums: their windows are revealed (s + K <= t)
+        for t0 in range(0, T, REFIT):
+            done = max(t0 - K, 0)
+            gram += X[seen:done].T @ X[seen:done]
+            cross += Y[seen:done].T @ X[seen:done]
+            seen = max(seen, done)
+            if np.trace(gram) > 0:
+                ridge = RIDGE * np.trace(gram) / (K * n)
+                gain = np.linalg.solve(gram + ridge * np.eye(K * n), cross.T + ridge * np.eye(K * n)).T
+                t1 = min(t0 + REFIT, T)
+                wtilde[t0:t1] = (X[t0:t1] @ gain.T).reshape(t1 - t0, K, n)
+        wtilde[np.arange(T)[:, None] + np.arange(K)[None, :] >= T] = 0.0
+        rest = slice(seen, max(T - K + 1, seen))  # the solves whose whole window is in the episode
+        self.gram, self.cross = gram + X[rest].T @ X[rest], cross + Y[rest].T @ X[rest]
+        _, u, cost = closed_loop(episode, feedforward(episode, wtilde))
+        times = trace_times(T)
+        return Outcome(cost, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
+
+
+class PluginHorizon:
+    """Own rule (a): the horizon of least estimated regret, from the revealed errors' second moments."""
+
+    def __init__(self, K, context):
+        self.moments, self.count = None, 0  # second moments of (errors, disturbances) of the solves seen
+
+    def run(self, episode):
+        p, T, K, n = episode.plant, episode.T, episode.K, episode.w.shape[1]
+        truth = _windows(episode)
+        z = np.concatenate([(episode.what - truth).reshape(T, K * n), truth.reshape(T, K * n)], axis=1)
+        impact = np.concatenate([np.linalg.matrix_power(p.F.T, i) @ p.P for i in range(K)], axis=1)  # [n, K n]
+        weight = impact.T @ p.H @ impact  # [K n, K n]: delta' H delta = z_lookahead' weight z_lookahead
+        forms = _regret_forms(weight, K, n)  # E[regret of horizon k] = sum(forms[k] * E[z z'])
+        if self.moments is None:
+            self.moments = np.zeros((2 * K * n, 2 * K * n))
+        moments, count = self.moments.copy(), self.count
+        horizon = np.full(T, K)
+        seen = 0
+        for t0 in range(0, T, REFIT):
+            done = max(t0 - K, 0)
+            moments += z[seen:done].T @ z[seen:done]
+            count += done - seen
+            seen = max(seen, done)
+            if count:
+                horizon[t0: t0 + REFIT] = np.argmin((forms * moments).sum(axis=(1, 2)))
+        rest = slice(seen, max(T - K + 1, seen))
+        self.moments, self.count = moments + z[rest].T @ z[rest], count + rest.stop - seen
+        mask = (np.arange(K)[None, :] < horizon[:, None]).astype(float)
+        _, u, cost = closed_loop(episode, feedforward(episode, episode.what * mask[:, :, None]))
+        times = trace_times(T)
+        return Outcome(cost, u, horizon[times].astype(float), mask[times])
+
+
+def _regret_forms(weight, K, n):
+    """``[K+1, 2Kn, 2Kn]``: the quadratic forms in z = (errors, disturbances) of ``delta_k' H delta_k``.
+
+    ``delta_k`` = the errors of the lookaheads < k minus the disturbances of those >= k (horizon
+    k trusts the first k predictions and ignores the others), weighted by ``weight``.
+    """
+    forms = []
+    for k in range(K + 1):
+        used = np.repeat(np.arange(K) < k, n)
+        L = np.concatenate([np.diag(used.astype(float)), -np.diag((~used).astype(float))], axis=1)  # [K n, 2 K n]
+        forms.append(L.T @ weight @ L)
+    return np.array(forms)
+
+
+REGISTRY = {
+    "fixed": Fixed,
+    "baps": Baps,
+    "gaps": Gaps,
+    "self-tuning-lambda": SelfTuningLambda,
+    "oracle-statistics": OracleStatistics,
+    "plugin-horizon": PluginHorizon,
+    "least-squares": LeastSquares,
+}
+DERIVED = ("best-fixed", "gaps-final")  # rows computed from other controllers' episodes (run_seed)
+OWN_RULES = ("plugin-horizon", "least-squares")  # told neither eps nor the error model
+NAMES = ("fixed",) + DERIVED + tuple(name for name in REGISTRY if name != "fixed")  # what CONTROLLERS may name
+
+
+def expand(names, horizons):
+    """CONTROLLERS with "fixed" replaced by ``fixed-<k>`` for every k of HORIZONS, in order, once each."""
+    out = []
+    for name in names:
+        for one in ([f"fixed-{k}" for k in horizons] if name == "fixed" else [name]):
+            if one not in out:
+                out.append(one)
+    return out
+
+
+def check(names, horizons):
+    """Raise ValueError naming CONTROLLERS for a name that is not a controller of HORIZONS."""
+    for name in names:
+        if name.startswith("fixed-"):
+            k = name[len("fixed-"):]
+            if not (k.isdigit() and int(k) in horizons):
+                raise ValueError(f"CONTROLLERS: {name!r} is not fixed-<k> with k one of HORIZONS {tuple(horizons)}")
+        elif name not in NAMES:
+            raise ValueError(f"CONTROLLERS: {name!r} is not one of {', '.join(NAMES)} or fixed-<k>")
+
+
+def make(name, K, context):
+    """The controller of ``name`` (``fixed-<k>`` or a :data:`REGISTRY` name) with largest horizon K."""
+    if name.startswith("fixed-"):
+        return Fixed(int(name[len("fixed-"):]), K, context)
+    return REGISTRY[name](K, context)
+
+
+def run_seed(names, horizons, context, episodes):
+    """``{name: [Outcome of every episode]}`` for the controllers ``names`` (:func:`expand`-ed).
+
+    ``episodes``: the episodes of one seed in order (an iterable of :class:`Episode`), every
+    controller running all of them and keeping what it learned. "best-fixed": the horizon of
+    HORIZONS with the least total cost over the episodes; "gaps-final": the trusts GAPS ends each
+    episode with, replayed over that episode.
+    """
+    K = max(horizons)
+    running = {name: make(name, K, context) for name in names if name not in DERIVED}
+    if "gaps-final" in names and "gaps" not in running:
+        running["gaps"] = make("gaps", K, context)
+    out = {name: [] for name in list(running) + [n for n in DERIVED if n in names]}
+    fixed, lengths = [], []  # per episode, (u, cost) of every fixed horizon
+    for episode in episodes:
+        lengths.append(episode.T)
+        for name, controller in running.items():
+            out[name].append(controller.run(episode))
+        fixed.append([episode.fixed(k) for k in horizons])
+        if "gaps-final" in names:
+            theta = running["gaps"].final
+            times = trace_times(episode.T)
+            _, u, cost = closed_loop(episode, feedforward(episode, episode.what * theta[None, :, None]))
+            out["gaps-final"].append(Outcome(cost, u, np.full(times.size, np.nan), np.tile(theta, (times.size, 1))))
+    if "best-fixed" in names:
+        costs = np.array([[cost for _, cost in episode] for episode in fixed])  # [episodes, horizons]
+        best = int(np.argmin(costs.sum(axis=0)))
+        k = horizons[best]
+        for e, T in enumerate(lengths):
+            times = trace_times(T)
+            out["best-fixed"].append(Outcome(costs[e, best], fixed[e][best][0], np.full(times.size, float(k)),
+                                             np.tile(_masked(K, k), (times.size, 1))))
+    return {name: out[name] for name in names}

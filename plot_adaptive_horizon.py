@@ -1,0 +1,144 @@
+"""Horizons and trusts chosen online: every controller's cost against T, and what each one chose.
+
+From run_adaptive_horizon.py's folders (one per episode length; each holds one system and noise
+model), for the first noise setting and strength of each:
+
+- ``adaptive_horizon_costs``: the cost of every controller relative to the LQR law against the
+  episode length T (seed mean, with the per-seed range), the fixed horizons grey, the published
+  methods in colour, the own rules bold, oracle-statistics dashed;
+- ``adaptive_horizon_choices``: over the longest episode, the horizon BAPS and the plug-in rule
+  play, GAPS's trust in every lookahead, and the lambda of self-tuning lambda-confident control
+  (first seed, first episode).
+
+The best horizon of every error level of the paper's system (k*(eps), measured and predicted by
+the bound) is plot_best_horizon.py's.
+
+    python plot_adaptive_horizon.py
+    python plot_adaptive_horizon.py --adaptive_dirs=/tmp/a,/tmp/b --figure_dir=/tmp/fig
+
+Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png (and .pdf).
+"""
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+import experiment
+import plotting
+
+# -----------------------------------------------------------------------------------------------
+ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
+FIGURE_DIR = "figures"  # output folder for the figures
+# -----------------------------------------------------------------------------------------------
+
+_COLUMNS = ("controller", "system", "noise_type", "noise_model", "noise_strength", "seed", "episode",
+            "episode_length", "cost", "cost_vs_lqr", "regret", "diverged")
+_PUBLISHED = {"baps": "C0", "gaps": "C1", "gaps-final": "C2", "self-tuning-lambda": "C4"}
+_OWN = {"plugin-horizon": "C3", "least-squares": "C5"}
+
+
+def _first_setting(table):
+    """The rows of the first noise setting and strength of a table."""
+    first = table.iloc[0]
+    return table[(table["noise_type"] == first["noise_type"]) & (table["noise_strength"] == first["noise_strength"])]
+
+
+def _style(name):
+    if name.startswith("fixed-"):
+        return {"color": "grey", "lw": 0.8, "alpha": 0.6}
+    if name == "best-fixed":
+        return {"color": "black", "lw": 1.2}
+    if name == "oracle-statistics":
+        return {"color": "black", "lw": 1.2, "linestyle": "--"}
+    if name in _OWN:
+        return {"color": _OWN[name], "lw": 2.5}
+    return {"color": _PUBLISHED.get(name, "C6"), "lw": 1.5}
+
+
+def plot_costs(tables, figure_dir):
+    """Cost relative to the LQR law of every controller against T (seed mean and range)."""
+    first = tables[0][1].iloc[0]
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    names = list(dict.fromkeys(name for _, table in tables for name in table["controller"]))
+    for name in names:
+        points = []
+        for _, table in tables:
+            rows = table[(table["controller"] == name) & ~table["diverged"]]
+            if len(rows):
+                points.append((rows["episode_length"].iloc[0], rows["cost_vs_lqr"].mean(),
+                               rows["cost_vs_lqr"].min(), rows["cost_vs_lqr"].max()))
+        if not points:
+            continue
+        T, mean, low, high = np.array(sorted(points)).T
+        style = _style(name)
+        label = None if name.startswith("fixed-") and name != "fixed-0" else name
+        label = "fixed-k, k = 0.." + str(max(int(n[6:]) for n in names if n.startswith("fixed-"))) \
+            if name == "fixed-0" else label
+        ax.plot(T, mean, marker="o", markersize=4, label=label, **style)
+        if (high > low).any():
+            ax.fill_between(T, low, high, color=style["color"], alpha=0.15)
+        if name.startswith("fixed-"):  # the others are in the legend
+            ax.annotate(name, (T[-1], mean[-1]), xytext=(4, 0), textcoords="offset points", fontsize=7,
+                        va="center", color=style["color"])
+    ax.set_xscale("log")
+    ax.set_xlabel("episode length T (steps)")
+    ax.set_ylabel("cost / cost of the LQR law (fixed-0)")
+    ax.set_title(f"{first['system']}, {first['noise_model']} errors, eps = {first['noise_strength']:g}: "
+                 "seed mean (band: seed range)", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.15, 1.0))
+    fig.tight_layout()
+    plotting.save(fig, figure_dir, "adaptive_horizon_costs")
+
+
+def plot_choices(folder_and_table, figure_dir):
+    """What BAPS, the plug-in rule, GAPS and self-tuning lambda chose over the longest episode."""
+    folder, full, table = folder_and_table
+    arrays = experiment.read_arrays(folder, ("time", "horizon", "trust"), len(full), "run_adaptive_horizon.py")
+    first = table.iloc[0]
+    pick = {name: full.index[(full["controller"] == name) & (full["noise_type"] == first["noise_type"])
+                             & (full["noise_strength"] == first["noise_strength"]) & (full["seed"] == first["seed"])
+                             & (full["episode"] == 0)] for name in full["controller"].unique()}
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name in ("baps", "plugin-horizon", "best-fixed"):
+        if len(pick.get(name, [])):
+            row = pick[name][0]
+            top.step(arrays["time"][row], arrays["horizon"][row], where="post", label=name, **_style(name))
+    top.set_ylabel("horizon in force (steps)")
+    top.legend(fontsize=7)
+    top.grid(True, alpha=0.3)
+    if len(pick.get("gaps", [])):
+        row = pick["gaps"][0]
+        trust = arrays["trust"][row]
+        for i in range(trust.shape[1]):
+            bottom.plot(arrays["time"][row], trust[:, i], color=plt.cm.viridis(i / max(trust.shape[1] - 1, 1)),
+                        label=f"GAPS trust, lookahead {i}")
+    if len(pick.get("self-tuning-lambda", [])):
+        row = pick["self-tuning-lambda"][0]
+        bottom.plot(arrays["time"][row], arrays["trust"][row][:, 0], color="C4", lw=2, label="self-tuning lambda")
+    bottom.set_xlabel("time step t")
+    bottom.set_ylabel("trust in the prediction")
+    bottom.set_ylim(-0.05, 1.05)
+    bottom.legend(fontsize=6, ncol=2)
+    bottom.grid(True, alpha=0.3)
+    fig.suptitle(f"Choices over one episode: T = {first['episode_length']}, seed {first['seed']}", fontsize=10)
+    fig.tight_layout()
+    plotting.save(fig, figure_dir, "adaptive_horizon_choices")
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv)
+    tables = []
+    for folder in s["ADAPTIVE_DIRS"]:
+        path = Path(folder) / "results.csv"
+        table = (experiment.read_table(path, _COLUMNS, "run_adaptive_horizon.py") if not tables
+                 else experiment.read_table_if_present(path, _COLUMNS, "run_adaptive_horizon.py"))
+        if table is not None:
+            tables.append((Path(folder), table, _first_setting(table)))
+    plot_costs([(folder, first) for folder, _, first in tables], s["FIGURE_DIR"])
+    plot_choices(max(tables, key=lambda item: item[1]["episode_length"].iloc[0]), s["FIGURE_DIR"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""Horizons and trusts chosen online: the published methods, the project's own rules and their limits.
+
+Every controller of ``adaptive`` (BAPS, GAPS, self-tuning lambda-confident control, fixed horizons,
+the best fixed horizon in hindsight, the oracle that knows the error statistics, and the own
+rules that know neither eps nor the error model) on the same episodes. The default is the
+benchmark of the GAPS/BAPS code: the double integrator, errors accumulating along the window
+("cumulative"), eps = 0.025, horizons 0..7, seed 0, T = 10^4.
+
+    python run_adaptive_horizon.py
+    python run_adaptive_horizon.py --episode_length=1000000 --out_dir=data/adaptive_horizon_1e6
+    python run_adaptive_horizon.py --noise_model=iid --noise_strengths=0.01,0.025,0.1 --seeds=0,1,2 --out_dir=/tmp/a
+
+Writes into OUT_DIR: results.csv (one row per controller, noise setting, strength, seed and
+episode: cost, cost relative to the LQR law of the same episode, OPT's cost and the regret),
+trajectories.npz (per row, at TRACE_POINTS steps: ``time``, the ``horizon`` in force and the
+``trust`` of every lookahead, NaN where the controller has none), settings.json. One chunk per
+noise setting, strength and seed; an interrupted run resumes.
+"""
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+import adaptive
+import experiment
+import noise_models
+
+# -----------------------------------------------------------------------------------------------
+SYSTEM = "double-integrator"  # a time-invariant LQ system with terminal cost P (systems/): "double-integrator"
+NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance" or "none" (controllers read w)
+NOISE_MODEL = "cumulative"  # "cumulative" (the GAPS/BAPS code's) or "iid" (the paper's); see noise_models
+NOISE_STRENGTHS = (0.025,)  # eps
+CONTROLLERS = ("fixed", "best-fixed", "baps", "gaps", "gaps-final", "self-tuning-lambda", "oracle-statistics",
+               "plugin-horizon", "least-squares")  # "fixed": fixed-<k> for every k of HORIZONS; see adaptive
+HORIZONS = tuple(range(8))  # the fixed horizons; the largest is how far the predictions reach
+EPISODE_LENGTH = 10_000  # T, steps
+EPISODES = 1  # episodes per seed, one after another; controllers keep what they learned
+SEEDS = (0,)  # noise seeds; episode e of seed S draws its errors with noise seed S + 1,000,003 e
+SYSTEM_SEED = 0  # seed of the disturbance w (the same in every episode)
+OUT_DIR = "data/adaptive_horizon"  # output folder
+FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
+# -----------------------------------------------------------------------------------------------
+
+_EPISODE_SEED_STEP = 1_000_003  # noise seed of episode e of seed S: S + step * e (a prime, far from the seeds)
+
+
+def validate(s):
+    experiment.check_shared(s)
+    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 0, s["EPISODE_LENGTH"], integer=True)
+    if max(s["HORIZONS"]) < 1:
+        raise experiment.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
+    experiment.check_numbers("EPISODES", s["EPISODES"], 1, integer=True)
+    if not s["CONTROLLERS"]:
+        raise experiment.ConfigError("CONTROLLERS must not be empty")
+    adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
+    module = experiment.system_module(s)
+    try:
+        adaptive.Plant.of(experiment.make_system(system_settings(s), 2))
+    except ValueError as error:
+        raise experiment.ConfigError(f"SYSTEM {s['SYSTEM']!r}: {error}") from None
+    if "oracle-statistics" in s["CONTROLLERS"]:
+        model, _ = noise_models.parse(s["NOISE_MODEL"])
+        missing = [what for what, there in (("the system's disturbance_covariance", hasattr(module, "disturbance_covariance")),
+                                            ("the noise model's error_covariance", hasattr(model, "error_covariance")))
+                   if not there]
+        if missing:
+            raise experiment.ConfigError(f"CONTROLLERS: oracle-statistics needs {' and '.join(missing)} "
+                                         f"(SYSTEM {s['SYSTEM']!r}, NOISE_MODEL {s['NOISE_MODEL']!r}); leave it out")
+
+
+def system_settings(s):
+    """The settings a system module reads (the adaptive study has no bounds, backends or terminal choice)."""
+    module = experiment.system_module(s)
+    return dict(s, U_MAX=np.inf, X_MAX=np.inf, GAMMA=0.0, BACKEND=module.BACKENDS[0], TERMINAL_COST="dare",
+                VARIANT="paper-text")
+
+
+def context(s, eps, K, n):
+    """What oracle-statistics is told: the second moments of w and of the errors at strength eps."""
+    if "oracle-statistics" not in s["CONTROLLERS"]:
+        return None
+    model, parameter = noise_models.parse(s["NOISE_MODEL"])
+    Cw = experiment.system_module(s).disturbance_covariance(s)
+    return {"covariance": (Cw, eps ** 2 * model.error_covariance(K, n, parameter))}
+
+
+def episodes(s, system, plant, noise_type, eps, seed, K):
+    """The episodes of one seed, built one at a time (at T = 10^6 one holds 224 MB of predictions)."""
+    for e in range(s["EPISODES"]):
+        draws = noise_models.draws(s["NOISE_MODEL"], system, K, (noise_type,), (seed + _EPISODE_SEED_STEP * e,))
+        yield adaptive.Episode(plant, system.w, adaptive.predicted_disturbances(system, draws, eps))
+
+
+def chunk(s, noise_type, eps, seed):
+    """Rows and traces of every controller for one noise setting, strength and seed."""
+    sys_s = system_settings(s)
+    T, K = s["EPISODE_LENGTH"], max(s["HORIZONS"])
+    system = experiment.make_system(sys_s, T)
+    plant = adaptive.Plant.of(system)
+    names = adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])
+    outcomes = adaptive.run_seed(names, s["HORIZONS"], context(s, eps, K, plant.A.shape[0]),
+                                 episodes(sys_s, system, plant, noise_type, eps, seed, K))
+    truth = adaptive.Episode(plant, system.w, np.zeros((T, 1, plant.A.shape[0])))  # the same w in every episode
+    opt, lqr = adaptive.opt_cost(truth), truth.fixed_cost(0)
+    rows, trace = [], {"time": [], "horizon": [], "trust": []}
+    times = adaptive.trace_times(T)
+    for name in names:
+        for e, outcome in enumerate(outcomes[name]):
+            rows.append({"controller": name, "noise_type": noise_type, "noise_strength": eps, "seed": seed,
+                         "episode": e, "cost": outcome.cost, "cost_vs_lqr": outcome.cost / lqr,
+                         "opt_cost": opt, "regret": outcome.cost - opt,
+                         "diverged": not np.isfinite(outcome.cost)})
+            trace["time"].append(times)
+            trace["horizon"].append(outcome.horizon)
+            trace["trust"].append(outcome.trust)
+    table = experiment.add_columns(pd.DataFrame(rows), episode_length=T, system=s["SYSTEM"],
+                                   noise_model=s["NOISE_MODEL"], system_seed=s["SYSTEM_SEED"])
+    return table, {name: np.array(values) for name, values in trace.items()}
+
+
+def main(argv=None):
+    s = experiment.configure(globals(), argv, validate)
+    started = experiment.now()
+    chunks = {f"{noise_type}_eps_{eps!r}_seed_{seed}": (noise_type, eps, seed)
+              for noise_type in s["NOISE_TYPES"] for eps in s["NOISE_STRENGTHS"] for seed in s["SEEDS"]}
+    with experiment.open_sweep(__file__, s, chunks) as sweep:
+        for key in tqdm(sweep.pending(), desc="seeds", unit="seed"):
+            table, arrays = chunk(s, *chunks[key])
+            sweep.save(key, table, **arrays)
+        table = sweep.finish()
+    means = table.groupby("controller", sort=False)[["cost_vs_lqr", "regret"]].mean()
+    print(means.to_string(float_format=lambda v: f"{v:.6g}"))
+    print(experiment.summary(sweep, table, started))
+
+
+if __name__ == "__main__":
+    main()

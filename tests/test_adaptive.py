@@ -1,0 +1,310 @@
+"""Controllers that choose horizons or trusts online (adaptive.py, run_adaptive_horizon.py).
+
+The published rules are checked against step-by-step implementations written here from their
+papers' descriptions (small cases), the fast closed loop against the receding-horizon MPC of
+``mpc`` and a plain loop, and the GAPS benchmark against the numbers its code reports.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import adaptive
+import experiment
+import ltv_system as ls
+import mpc
+import noise_models
+import run_adaptive_horizon
+from systems import double_integrator as di
+
+ROOT = Path(__file__).resolve().parents[1]
+EPS = 0.025
+# The GAPS code as published (jpreiss/adaptive_policy_selection, discrete_vs_cts.py, T = 10^4,
+# seed 0): cost relative to horizon 0 of horizons 1..7, of BAPS, of GAPS while learning and of
+# GAPS replayed with its final trusts (its printed results, 4 digits).
+GAPS_RATIOS = (0.83349452, 0.72015505, 0.67238259, 0.68798196, 0.75133283, 0.84549965, 0.95042951)
+PUBLISHED = {"baps": 0.7937, "gaps": 0.7490, "gaps-final": 0.6323}
+
+
+def _episode(T, eps=EPS, K=7, noise_model="cumulative", seed=0):
+    system = di.make_system({"SYSTEM_SEED": 0}, T)
+    draws = noise_models.draws(noise_model, system, K, ("disturbance",), (seed,))
+    return system, adaptive.Episode(adaptive.Plant.of(system), system.w,
+                                    adaptive.predicted_disturbances(system, draws, eps))
+
+
+def _context(eps, K=7, n=4):
+    return {"covariance": (di.disturbance_covariance({}), eps ** 2 * noise_models.Cumulative.error_covariance(K, n))}
+
+
+@pytest.fixture(scope="module")
+def benchmark():
+    """Every controller on the GAPS benchmark, T = 10^4."""
+    _, episode = _episode(10_000)
+    names = adaptive.expand(run_adaptive_horizon.CONTROLLERS, tuple(range(8)))
+    outcomes = adaptive.run_seed(names, tuple(range(8)), _context(EPS), [episode])
+    lqr = outcomes["fixed-0"][0].cost
+    return {name: out[0].cost / lqr for name, out in outcomes.items()}, episode
+
+
+def test_rollout_equals_the_step_by_step_recursion():
+    rng = np.random.default_rng(3)
+    for T, n, block, rest in [(1, 1, 128, ()), (37, 3, 8, ()), (300, 4, 128, (2,)), (129, 2, 128, (3, 2))]:
+        F = 0.9 * rng.normal(size=(n, n)) / np.sqrt(n)
+        d = rng.normal(size=(T, n) + rest)
+        x0 = rng.normal(size=(n,) + rest)
+        x = adaptive.rollout(F, d, x0, block=block)
+        slow = [x0]
+        for t in range(T):
+            slow.append(np.einsum("ab,b...->a...", F, slow[-1]) + d[t])
+        np.testing.assert_allclose(x, np.array(slow), rtol=1e-10, atol=1e-12)
+
+
+def test_fixed_horizons_and_opt_equal_receding_horizon_mpc():
+    system, episode = _episode(300)
+    s = {"NOISE_TYPES": ("disturbance",), "NOISE_STRENGTHS": (EPS,), "NOISE_MODEL": "cumulative"}
+    for k in (0, 1, 3, 7):
+        predictions = ls.noisy_predictions(system, k, ("disturbance",), (EPS,), (0,), noise_model="cumulative")
+        rollout = mpc.run_mpc(system, predictions, terminal_cost="dare")
+        u, cost = episode.fixed(k)
+        np.testing.assert_allclose(u, rollout.u[0, 0, 0], rtol=1e-9, atol=1e-12)
+        assert cost == pytest.approx(float(ls.trajectory_cost(system, rollout.x, rollout.u).item()), rel=1e-10)
+    assert adaptive.opt_cost(episode) == pytest.approx(float(mpc.solve_opt(system).cost), rel=1e-10)
+    assert s["NOISE_MODEL"] == "cumulative"
+
+
+def test_the_regret_is_the_sum_of_the_quadratic_form_of_the_feedforward_errors():
+    _, episode = _episode(200)
+    p, T = episode.plant, episode.T
+    wtilde = episode.what * np.random.default_rng(1).uniform(0, 1, size=(1, 7, 1))
+    _, _, cost = adaptive.closed_loop(episode, adaptive.feedforward(episode, wtilde))
+    regret = 0.0
+    for t in range(T):
+        G, delta = p.P, np.zeros(4)
+        for i in range(T - t):
+            estimate = wtilde[t, i] if i < 7 else 0.0
+            delta += G @ (estimate - episode.w[t + i])
+            G = p.F.T @ G
+        regret += delta @ p.H @ delta
+    assert cost - adaptive.opt_cost(episode) == pytest.approx(regret, rel=1e-9)
+
+
+def test_the_benchmark_reproduces_the_numbers_of_the_gaps_code(benchmark):
+    ratios, _ = benchmark
+    np.testing.assert_allclose([ratios[f"fixed-{k}"] for k in range(1, 8)], GAPS_RATIOS, rtol=1e-6)
+    for name, published in PUBLISHED.items():
+        assert round(ratios[name], 4) == published, name
+    assert ratios["best-fixed"] == ratios["fixed-3"]
+
+
+def test_the_own_rule_beats_every_fixed_horizon_and_gaps_at_t_1e4(benchmark):
+    ratios, _ = benchmark
+    assert ratios["least-squares"] <= 0.61
+    assert ratios["least-squares"] < min(ratios["gaps-final"], ratios["best-fixed"], ratios["self-tuning-lambda"])
+    assert ratios["oracle-statistics"] <= ratios["least-squares"]
+
+
+def _gaps_step_by_step(episode, scale):
+    """GAPS as its paper states it: a buffer of the input sensitivities, truncated, OGD, projection."""
+    p, T, K = episode.plant, episode.T, episode.K
+    rho, _ = p.contraction()
+    rate = (1 - rho) ** 2.5 / np.sqrt(T)
+    length = int(np.log(T) / (2 * np.log(1 / rho)) + 1)
+    M = p.gains(K)
+    theta, x = np.zeros(K), np.zeros(4)
+    sensitivities = []  # du_s/dtheta of the steps before, newest first
+    history, cost = [], 0.0
+    for t in range(T):
+        dudtheta = np.stack([-M[i] @ episode.what[t, i] for i in range(K)], axis=1)  # [m, K]
+        u = -p.K @ x + dudtheta @ theta
+        # dx_t/dtheta through the last `length` inputs, each theta held at today's value
+        dxdtheta = sum(np.linalg.matrix_power(p.F, j) @ p.B @ sensitivities[j] for j in range(min(length, t)))
+        dxdtheta = dxdtheta if t else np.zeros((4, K))
+        dfdx, dfdu = 2 * scale * x @ p.Q, 2 * scale * u @ p.R
+        gradient = (dfdx - dfdu @ p.K) @ dxdtheta + dfdu @ dudtheta
+        history.append(theta.copy())
+        cost += x @ p.Q @ x + u @ p.R @ u
+        x = p.A @ x + p.B @ u + episode.w[t]
+        theta = np.clip(theta - rate * gradient, 0, 1)
+        sensitivities.insert(0, dudtheta)
+    return cost + x @ p.P @ x, np.array(history), theta
+
+
+def test_gaps_equals_its_step_by_step_statement():
+    _, episode = _episode(400, eps=0.05)
+    scale = adaptive.cost_scale(episode)
+    cost, history, final = _gaps_step_by_step(episode, scale)
+    gaps = adaptive.Gaps(7, None)
+    outcome = gaps.run(episode)
+    assert outcome.cost == pytest.approx(cost, rel=1e-9)
+    np.testing.assert_allclose(outcome.trust, history[adaptive.trace_times(400)], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(gaps.final, final, rtol=1e-8, atol=1e-12)
+    assert np.ptp(final) > 0  # the trusts moved: the check is not of the starting point
+
+
+def test_baps_equals_exp3_over_batches_step_by_step():
+    _, episode = _episode(3000, eps=0.05)
+    p, T, arms = episode.plant, episode.T, 8
+    rho, C = p.contraction()
+    growth = C / (1 - rho)
+    batch = int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3))
+    rate = (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+    scale = adaptive.cost_scale(episode)
+    M = p.gains(7)
+    rng, y = np.random.default_rng(1), np.ones(arms)
+    x, cost, loss, arms_played = np.zeros(4), 0.0, 0.0, []
+    for t in range(T):
+        if t % batch == 0:
+            if t:
+                y[arm] *= np.exp(-rate * loss / y[arm])
+            y /= y.sum()
+            arm, loss = rng.choice(arms, p=y), 0.0
+        u = -p.K @ x - sum(M[i] @ episode.what[t, i] for i in range(arm))
+        stage = x @ p.Q @ x + u @ p.R @ u
+        cost, loss = cost + stage, loss + scale * stage
+        arms_played.append(arm)
+        x = p.A @ x + p.B @ u + episode.w[t]
+    outcome = adaptive.Baps(7, None).run(episode)
+    assert outcome.cost == pytest.approx(cost + x @ p.P @ x, rel=1e-9)
+    np.testing.assert_array_equal(outcome.horizon, np.array(arms_played)[adaptive.trace_times(T)])
+    assert len(set(arms_played)) > 1
+
+
+def test_self_tuning_lambda_equals_its_follow_the_leader_sums():
+    _, episode = _episode(120, eps=0.1, K=5)
+    p, T, K = episode.plant, episode.T, 5
+    G = [np.linalg.matrix_power(p.F.T, i) @ p.P for i in range(K)]
+    lam = np.ones(T)
+    for t in range(2, T):
+        num = den = 0.0
+        for s in range(t):
+            d = min(K, t - s)  # lookaheads of solve s revealed by step t
+            eta = sum(G[i] @ episode.w[s + i] for i in range(d) if s + i < T)
+            etahat = sum(G[i] @ episode.what[s, i] for i in range(d))
+            num += eta @ p.H @ etahat
+            den += etahat @ p.H @ etahat
+        lam[t] = np.clip(num / den, 0, 1)
+    outcome = adaptive.SelfTuningLambda(K, None).run(episode)
+    _, _, cost = adaptive.closed_loop(episode, adaptive.feedforward(episode, episode.what * lam[:, None, None]))
+    assert outcome.cost == pytest.approx(cost, rel=1e-10)
+    np.testing.assert_allclose(outcome.trust[:, 0], lam[adaptive.trace_times(T)], rtol=1e-10)
+    assert 0 < lam[10:].min() < 1
+
+
+def test_oracle_statistics_is_the_full_horizon_without_error():
+    _, episode = _episode(500, eps=0.0)
+    oracle = adaptive.OracleStatistics(7, _context(0.0)).run(episode)
+    assert oracle.cost == pytest.approx(episode.fixed_cost(7), rel=1e-12)
+    with pytest.raises(ValueError, match="second moments"):
+        adaptive.OracleStatistics(7, None)
+
+
+def test_the_plugin_forms_are_the_regret_of_each_horizon_on_the_moments_they_are_given():
+    _, episode = _episode(300, eps=0.05, K=4)
+    p, T, K, n = episode.plant, episode.T, 4, 4
+    truth = adaptive._windows(episode)
+    z = np.concatenate([(episode.what - truth).reshape(T, K * n), truth.reshape(T, K * n)], axis=1)
+    impact = np.concatenate([np.linalg.matrix_power(p.F.T, i) @ p.P for i in range(K)], axis=1)
+    forms = adaptive._regret_forms(impact.T @ p.H @ impact, K, n)
+    moments = z.T @ z / T
+    for k in range(K + 1):
+        delta = [sum(impact[:, i * n:(i + 1) * n] @ ((episode.what[t, i] - truth[t, i]) if i < k else -truth[t, i])
+                     for i in range(K)) for t in range(T)]
+        direct = np.mean([d @ p.H @ d for d in delta])
+        assert (forms[k] * moments).sum() == pytest.approx(direct, rel=1e-10)
+
+
+@pytest.mark.parametrize("name", adaptive.OWN_RULES)
+def test_own_rules_give_the_same_inputs_whatever_eps_is_declared(name):
+    _, episode = _episode(2000)
+    outcomes = [adaptive.run_seed([name], tuple(range(8)), _context(eps), [episode])[name][0] for eps in (0.025, 0.5)]
+    np.testing.assert_array_equal(outcomes[0].u, outcomes[1].u)
+    alone = adaptive.make(name, 7, None).run(episode)  # nor do they need the statistics at all
+    np.testing.assert_array_equal(alone.u, outcomes[0].u)
+
+
+def test_controllers_keep_what_they_learned_between_episodes():
+    _, episode = _episode(1000)
+    for name in ("least-squares", "gaps", "self-tuning-lambda", "plugin-horizon", "baps"):
+        controller = adaptive.make(name, 7, None)
+        first, second = controller.run(episode), controller.run(episode)
+        assert first.cost != second.cost, name
+        fresh = adaptive.make(name, 7, None).run(episode)
+        assert fresh.cost == first.cost, name
+
+
+def test_names_are_checked():
+    adaptive.check(["fixed-0", "fixed-7", "baps", "best-fixed", "gaps-final"], range(8))
+    for bad, message in [("fixed-8", "HORIZONS"), ("fixed-x", "HORIZONS"), ("exp3", "not one of")]:
+        with pytest.raises(ValueError, match=message):
+            adaptive.check([bad], range(8))
+    assert adaptive.expand(("fixed", "baps", "fixed-2"), (0, 2)) == ["fixed-0", "fixed-2", "baps"]
+
+
+def _run(tmp_path, *args):
+    return subprocess.run([sys.executable, "run_adaptive_horizon.py", f"--out_dir={tmp_path}", *args],
+                          cwd=ROOT, capture_output=True, text=True)
+
+
+def test_the_script_writes_every_controller_and_resumes(tmp_path):
+    args = ("--episode_length=600", "--seeds=0,1", "--episodes=2", "--noise_strengths=0.025,0.1")
+    done = _run(tmp_path, *args)
+    assert done.returncode == 0, done.stderr
+    table = pd.read_csv(tmp_path / "results.csv")
+    names = adaptive.expand(run_adaptive_horizon.CONTROLLERS, run_adaptive_horizon.HORIZONS)
+    assert len(table) == len(names) * 2 * 2 * 2
+    assert list(table["controller"].unique()) == names
+    assert (table["regret"] > 0).all() and not table["diverged"].any()
+    lqr = table[table["controller"] == "fixed-0"].set_index(["noise_strength", "seed", "episode"])["cost"]
+    for name, rows in table.groupby("controller"):
+        np.testing.assert_allclose(rows["cost_vs_lqr"], rows["cost"].to_numpy()
+                                   / lqr.loc[list(rows[["noise_strength", "seed", "episode"]].itertuples(index=False))])
+    arrays = np.load(tmp_path / "trajectories.npz", allow_pickle=False)
+    assert arrays["trust"].shape == (len(table), adaptive.trace_times(600).size, 7)
+    best = table[table["controller"] == "best-fixed"]
+    fixed = table[table["controller"].str.startswith("fixed-")]
+    for (eps, seed), rows in best.groupby(["noise_strength", "seed"]):
+        totals = fixed[(fixed["noise_strength"] == eps) & (fixed["seed"] == seed)].groupby("controller")["cost"].sum()
+        assert rows["cost"].sum() == pytest.approx(totals.min())
+    again = _run(tmp_path, *args)
+    assert again.returncode == 0 and "already holds" in again.stdout
+    assert json.loads((tmp_path / "settings.json").read_text())["settings"]["EPISODES"] == 2
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--controllers=fixed-9",), "CONTROLLERS: 'fixed-9'"),
+    (("--controllers=exp3",), "CONTROLLERS: 'exp3'"),
+    (("--system=ltv",), "SYSTEM 'ltv': the adaptive controllers need a time-invariant system"),
+    (("--noise_model=decaying:0.5",), "oracle-statistics needs the noise model's error_covariance"),
+    (("--noise_types=full", "--noise_model=iid"), "NOISE_TYPES: 'full' is not one of"),
+    (("--horizons=0",), "HORIZONS: the largest horizon must be >= 1"),
+    (("--episodes=0",), "EPISODES"),
+])
+def test_bad_settings_are_refused_in_one_line(tmp_path, args, message):
+    done = _run(tmp_path, *args)
+    assert done.returncode == 2
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refused(tmp_path):
+    for T in (300, 900):
+        done = _run(tmp_path / f"T{T}", f"--episode_length={T}", "--seeds=0,1")
+        assert done.returncode == 0, done.stderr
+    plot = [sys.executable, "plot_adaptive_horizon.py", f"--adaptive_dirs={tmp_path}/T300,{tmp_path}/T900",
+            f"--figure_dir={tmp_path}/fig"]
+    done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert {p.name for p in (tmp_path / "fig").glob("*.png")} == {"adaptive_horizon_costs.png",
+                                                                  "adaptive_horizon_choices.png"}
+    (tmp_path / "T900" / "trajectories.npz").write_bytes(b"not an npz")
+    done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 2 and "trajectories.npz does not match the checksum" in done.stderr
+    missing = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/none", f"--figure_dir={tmp_path}/fig"],
+                             cwd=ROOT, capture_output=True, text=True)
+    assert missing.returncode == 2 and "does not exist" in missing.stderr
