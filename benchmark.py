@@ -29,10 +29,16 @@
    and noise seeds PARALLEL_SEEDS), end to end with WORKERS = 1 and with WORKERS =
    PARALLEL_WORKERS (a local cluster, its start included); the ratio of the wall times, and
    whether the two wrote the same bytes.
+9. With ADAPTIVE_LENGTH, the controllers of run_adaptive_horizon.py on its benchmark (the double
+   integrator, cumulative errors, eps = 0.025, seed 0) at T = ADAPTIVE_LENGTH: the script end to
+   end with every controller (data, predictions, OPT, results files), beside one fixed-horizon run
+   (horizon 3 on the same episode: its closed loop alone), and each controller's own time on an
+   episode whose fixed-horizon runs are done (they are shared: BAPS, GAPS and best-fixed use them).
 
     python benchmark.py
     python benchmark.py --cvxpy_horizons=10,50 --repeats=1
     python benchmark.py --nn_run=False --thread_run=False --long_episode_length=0   # without 5-7
+    python benchmark.py --adaptive_length=10000   # the adaptive controllers at T = 10^4
 
 Writes OUT_DIR/results.csv (one row per measurement: its name with its unit, the episodes it covers,
 its value; times in seconds) and settings.json; prints the summary.
@@ -70,6 +76,7 @@ PARALLEL_RUN = True  # also time a DPP sweep in one process and on PARALLEL_WORK
 PARALLEL_WORKERS = 2  # worker processes of the local cluster of that sweep
 PARALLEL_HORIZONS = (10, 20, 30, 40, 50, 60, 70, 80)  # its horizons k, one chunk (a task) each
 PARALLEL_SEEDS = (200, 201, 202, 203, 204)  # its noise seeds: 10 episodes, 1000 solves a chunk
+ADAPTIVE_LENGTH = 1_000_000  # T of the timed adaptive-horizon benchmark (0: skip it; about a minute)
 OUT_DIR = "data/benchmark"  # output folder
 # -----------------------------------------------------------------------------------------------
 
@@ -88,6 +95,7 @@ def validate(s):
     experiment.check_numbers("PARALLEL_WORKERS", s["PARALLEL_WORKERS"], 2, integer=True)
     experiment.check_numbers("PARALLEL_HORIZONS", s["PARALLEL_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
     experiment.check_numbers("PARALLEL_SEEDS", s["PARALLEL_SEEDS"], 0, integer=True)
+    experiment.check_numbers("ADAPTIVE_LENGTH", s["ADAPTIVE_LENGTH"], 0, integer=True)
 
 
 def training_rates(s):
@@ -168,6 +176,46 @@ def parallel_sweep(s):
             {"measurement": f"dpp sweep, {n} Dask workers, same bytes as 1 process (1 = yes)", "value": float(same)}]
 
 
+def adaptive_controllers(T):
+    """Rows of the adaptive-horizon benchmark at T: the script end to end, one fixed horizon, each controller."""
+    import adaptive
+    import noise_models
+    import run_adaptive_horizon
+    from systems import double_integrator
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_adaptive_horizon.main([f"--episode_length={T}", f"--out_dir={tmp}"])
+        script = time.perf_counter() - t0
+    system = double_integrator.make_system({"SYSTEM_SEED": 0}, T)
+    K = max(run_adaptive_horizon.HORIZONS)
+    draws = noise_models.draws("cumulative", system, K, ("disturbance",), (0,))
+    episode = adaptive.Episode(adaptive.Plant.of(system), system.w, adaptive.predicted_disturbances(system, draws, 0.025))
+    t0 = time.perf_counter()
+    episode.fixed_run(3)
+    fixed = time.perf_counter() - t0
+    for k in run_adaptive_horizon.HORIZONS:
+        episode.fixed_run(k)
+    context = run_adaptive_horizon.context({"CONTROLLERS": ("oracle-statistics",), "SYSTEM": "double-integrator",
+                                            "NOISE_MODEL": "cumulative"}, 0.025, K, 4)
+    rows = [{"measurement": f"adaptive benchmark T = {T}, every controller, end to end [s]", "episodes": 1,
+             "value": script},
+            {"measurement": f"adaptive benchmark T = {T}, one fixed-horizon run (k = 3) [s]", "episodes": 1,
+             "value": fixed},
+            {"measurement": f"adaptive benchmark T = {T}, every controller / one fixed-horizon run",
+             "value": script / fixed}]
+    print(f"adaptive benchmark, T = {T}: every controller end to end {script:.1f} s; one fixed horizon {fixed:.2f} s")
+    for name in adaptive.REGISTRY:
+        if name == "fixed":
+            continue
+        t0 = time.perf_counter()
+        adaptive.make(name, K, context).run(episode)
+        seconds = time.perf_counter() - t0
+        rows.append({"measurement": f"adaptive benchmark T = {T}, {name} alone [s]", "episodes": 1, "value": seconds})
+        print(f"  {name}: {seconds:.2f} s")
+    return rows
+
+
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
@@ -243,6 +291,8 @@ def main(argv=None):
               f"(all windows at once: {held / 1e9:.1f} GB)")
     if s["PARALLEL_RUN"]:
         rows += parallel_sweep(s)
+    if s["ADAPTIVE_LENGTH"]:
+        rows += adaptive_controllers(s["ADAPTIVE_LENGTH"])
     sampled = pd.DataFrame(rows)
     # Grid horizons without a sample take the time of the nearest sampled horizon.
     timed = sampled.dropna(subset=["horizon"])

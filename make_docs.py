@@ -9,7 +9,8 @@
     python make_docs.py
     python make_docs.py --figure_dir=/tmp/fig --docs_dir=/tmp/docs
 
-Reads PARAM_NOISE_DIR/results.csv and BEST_HORIZON_DIR/k_star.csv (and results.csv); writes
+Reads PARAM_NOISE_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
+results.csv of ADAPTIVE_DIRS; writes
 DOCS_DIR/figures/<name>.png.
 """
 
@@ -23,13 +24,14 @@ import experiment
 
 # -----------------------------------------------------------------------------------------------
 FIGURES = ("regret_heatmap_disturbance_regret", "regret_curve_disturbance_regret", "per_step_error",
-           "best_horizon_map")  # the figures the README shows
+           "best_horizon_map", "adaptive_horizon_costs")  # the figures the README shows
 FIGURE_DIR = "figures"  # where the plot scripts drew them
 DOCS_DIR = "docs"  # the documentation folder
 WIDTH = 1000  # largest width of a documentation figure, pixels
 PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
 BEST_HORIZON_DIR = "data/best_horizon"  # written by run_best_horizon.py
 BEST_HORIZON_STRENGTHS = (0.001, 0.01, 0.1, 0.316, 1.0)  # the rows of the best-horizon table
+ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
 # -----------------------------------------------------------------------------------------------
 
 NO_HORIZON = 100.0  # a best horizon whose mean regret exceeds this multiple of OPT's cost "does not work"
@@ -65,6 +67,19 @@ def best_horizon_table(best, opt_cost, strengths):
     return rows
 
 
+def adaptive_table(tables):
+    """The rows of the controllers table (docs/results.md): cost over the LQR law's, one column per T."""
+    names = list(dict.fromkeys(name for table in tables for name in table["controller"]))
+    rows = []
+    for name in names:
+        cells = []
+        for table in tables:
+            ratio = table.loc[table["controller"] == name, "cost_vs_lqr"]
+            cells.append(f"{ratio.mean():.4f}" if len(ratio) else "")
+        rows.append(("| " + " | ".join([f"`{name}`", *cells]) + " |").replace("|  |", "| |"))
+    return rows
+
+
 def copy_figures(s):
     target = Path(s["DOCS_DIR"]) / "figures"
     missing = [name for name in s["FIGURES"] if not (Path(s["FIGURE_DIR"]) / f"{name}.png").is_file()]
@@ -88,9 +103,12 @@ def main(argv=None):
     best = experiment.read_table(Path(s["BEST_HORIZON_DIR"]) / "k_star.csv",
                                  ("noise_type", "noise_strength", "k_star", "k_star_p10", "k_star_p90", "gain",
                                   "regret_at_k_star"), "run_best_horizon.py")
+    adaptive = [experiment.read_table(Path(folder) / "results.csv", ("controller", "cost_vs_lqr"),
+                                      "run_adaptive_horizon.py") for folder in s["ADAPTIVE_DIRS"]]
     opt_cost = float(grid["opt_cost"].iloc[0])
     tables = [("results.md", "no-error regrets", published_table(grid)),
-              ("results.md", "best horizons", best_horizon_table(best, opt_cost, s["BEST_HORIZON_STRENGTHS"]))]
+              ("results.md", "best horizons", best_horizon_table(best, opt_cost, s["BEST_HORIZON_STRENGTHS"])),
+              ("results.md", "adaptive controllers", adaptive_table(adaptive))]
     copy_figures(s)
     stale = 0
     for page, name, lines in tables:

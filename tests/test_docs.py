@@ -56,3 +56,7 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
                          "k_star_p10": [48.9, 29.5], "k_star_p90": [93.3, 95.3], "gain": [0.972711, 0.606116],
                          "regret_at_k_star": [0.1, 2e4]})
     assert make_docs.best_horizon_table(best, 51.2, (0.1,)) == ["| 0.1 | 96 (49-93) | 0.973 | no horizon works | |"]
+
+    adaptive = [pd.DataFrame({"controller": ["fixed-0", "gaps"], "cost_vs_lqr": [1.0, 0.74904]}),
+                pd.DataFrame({"controller": ["fixed-0"], "cost_vs_lqr": [1.0]})]
+    assert make_docs.adaptive_table(adaptive) == ["| `fixed-0` | 1.0000 | 1.0000 |", "| `gaps` | 0.7490 | |"]
