@@ -1,7 +1,7 @@
 # `make figures` sets up .venv and regenerates every result and figure; `make test` runs the tests.
 PYTHON := .venv/bin/python
 
-.PHONY: figures data systems asymptotics docs test benchmark clean
+.PHONY: figures data systems adaptive asymptotics docs test benchmark clean
 
 .venv/installed: requirements.txt
 	python3 -m venv .venv
@@ -52,6 +52,18 @@ ASYMPTOTICS_CURVE := --horizon_ratios=0.1,0.5,1.0 --episode_lengths=200,400,800,
 # Errors that shrink, eps (1 + t)^-beta, on the bounded variant with k = T (20 s each here).
 DECAYING_CURVE := --horizon_ratios=1.0 --episode_lengths=200,400,800,1600,3200 --noise_seeds=200,201,202,203,204 \
 	--noise_types=disturbance --noise_strengths=0.1
+
+# The adaptive-horizon study on the paper's system: every horizon 1..100, 25 noise strengths, 20 seeds,
+# both noise settings, with the paper's iid errors and with a change of regime (4 minutes each here).
+PAPER_ADAPTIVE := --system=ltv --terminal_cost=myopic --noise_types=disturbance,full \
+	--controllers=fixed,best-fixed,averaged --horizons=$(shell seq -s, 1 100) --episode_length=100 \
+	--noise_strengths=0.001,0.00133,0.00178,0.00237,0.00316,0.00422,0.00562,0.0075,0.01,0.0133,0.0178,0.0237,0.0316,0.0422,0.0562,0.075,0.1,0.133,0.178,0.237,0.316,0.422,0.562,0.75,1.0 \
+	--seeds=$(shell seq -s, 200 219) --system_seed=100
+
+adaptive: data
+	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=iid --out_dir=data/adaptive_horizon_ltv
+	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=regime --out_dir=data/adaptive_horizon_ltv_regime
+	$(PYTHON) plot_adaptive_horizon.py
 
 asymptotics: .venv/installed
 	$(PYTHON) run_assumption_check.py

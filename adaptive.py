@@ -46,6 +46,13 @@ Controllers (:data:`REGISTRY`, one name each, ``fixed-<k>`` with its horizon):
   vector of solve s (ridge towards full trust), refitted every REFIT steps; certainty equivalence
   on the corrected predictions. It converges to ``oracle-statistics``.
 
+Time-varying systems (the paper's): the controllers above assume a time-invariant plant; the
+paper's system runs the fixed horizons (its own MPC), the best of them in hindsight, and the own
+rule ``averaged`` (:func:`averaged_predictions`): at every solve, each step's predictions received
+so far (one per earlier solve whose window reached it), averaged with weights from each solve's
+record on the steps already revealed, then MPC of the longest horizon on them. The paper's errors
+are drawn afresh at every solve, so this undoes most of them; it needs neither eps nor the model.
+
 A controller is one object per seed that runs episodes one after another and keeps what it
 learned between them (:meth:`run`). Everything but ``gaps`` is a closed loop with an input
 sequence known before the states, computed in blocks (:func:`rollout`); ``gaps`` steps once per
@@ -57,9 +64,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+import ltv_system
+
 REFIT = 100  # steps between refits of the own rules' estimates
 RIDGE = 1e-6  # ridge weight of the least-squares correction, relative to the mean squared prediction
 TRACE_POINTS = 200  # times at which a row's chosen horizon and trusts are kept (results' arrays)
+GAPS_BLOCK = 2**16  # steps whose GAPS matrices are formed at once
 
 
 @dataclass(frozen=True)
@@ -330,24 +340,29 @@ class Gaps:
         BPhi = np.einsum("am,tmi->tai", p.B, Phi)  # [T, n, K]
         # dx_t/dtheta through the last L inputs: S_t = sum_{j=1..L} F^(j-1) B Phi_{t-j}.
         full = rollout(p.F, BPhi)  # [T+1, n, K], all inputs
-        S = full[:-1].copy()
-        S[L:] -= np.einsum("ab,tbi->tai", np.linalg.matrix_power(p.F, L), full[: T - L])
-        # The gradient of the scaled stage cost, G_t = x_t' Gx_t + theta_t' Gth_t (u_t = Phi_t theta - K x_t).
+        FL = np.linalg.matrix_power(p.F, L)
         Qs, Rs = 2 * scale * p.Q, 2 * scale * p.R
         RK = Rs @ p.K
-        Gx = (Qs + p.K.T @ RK) @ S - RK.T @ Phi  # [T, n, K]
-        Gth = Phi.transpose(0, 2, 1) @ (Rs @ Phi - RK @ S)  # [T, K, K]
         n = p.A.shape[0]
-        # One step on z = (x_t, theta_t): theta_{t+1} = clip(theta_t - z' Gz_t), x_{t+1} = Z_t z + w_t.
-        Gz = rate * np.concatenate([Gx, Gth], axis=1)  # [T, n + K, K]
-        Z = np.concatenate([np.broadcast_to(p.F, (T, n, n)), BPhi], axis=2)  # [T, n, n + K]
         zs = np.zeros((T + 1, n + K))
         zs[0, n:] = self.theta
         w, dot, low, high = episode.w, np.dot, np.maximum, np.minimum
-        for t in range(T):
-            z, z_next = zs[t], zs[t + 1]
-            z_next[n:] = high(low(z[n:] - dot(z, Gz[t]), 0.0), 1.0)
-            z_next[:n] = dot(Z[t], z) + w[t]
+        for t0 in range(0, T, GAPS_BLOCK):  # the step's matrices a block of steps at a time (memory)
+            t1 = min(t0 + GAPS_BLOCK, T)
+            S = full[t0:t1].copy()
+            late = np.arange(t0, t1) >= L
+            S[late] -= FL @ full[np.arange(t0, t1)[late] - L]
+            Phi_b, BPhi_b = Phi[t0:t1], BPhi[t0:t1]
+            # The gradient of the scaled stage cost, G_t = x_t' Gx_t + theta_t' Gth_t (u_t = Phi_t theta - K x_t).
+            Gx = (Qs + p.K.T @ RK) @ S - RK.T @ Phi_b  # [steps, n, K]
+            Gth = Phi_b.transpose(0, 2, 1) @ (Rs @ Phi_b - RK @ S)  # [steps, K, K]
+            # One step on z = (x_t, theta_t): theta_{t+1} = clip(theta_t - z' Gz_t), x_{t+1} = Z_t z + w_t.
+            Gz = rate * np.concatenate([Gx, Gth], axis=1)  # [steps, n + K, K]
+            Z = np.concatenate([np.broadcast_to(p.F, (t1 - t0, n, n)), BPhi_b], axis=2)  # [steps, n, n + K]
+            for i, t in enumerate(range(t0, t1)):
+                z, z_next = zs[t], zs[t + 1]
+                z_next[n:] = high(low(z[n:] - dot(z, Gz[i]), 0.0), 1.0)
+                z_next[:n] = dot(Z[i], z) + w[t]
         xs, thetas, theta, x = zs[:, :n], zs[:-1, n:], zs[-1, n:], zs[-1, :n]
         times = trace_times(T)
         trust = np.empty((times.size, K))
@@ -547,9 +562,57 @@ REGISTRY = {
     "plugin-horizon": PluginHorizon,
     "least-squares": LeastSquares,
 }
+# --- time-varying systems (the paper's) -------------------------------------------------------
+
+
+def averaged_predictions(predictions, system):
+    """The own rule "averaged": at solve t, every step's predictions received so far, weighted by their record.
+
+    ``predictions``: ``ltv_system.Predictions`` of horizon k for ``system``. Solve t has received
+    predictions of step ``tau`` from every solve ``s <= t`` whose window reached it (``s > tau -
+    k``). Each is weighted by the inverse of its solve's mean squared error over the steps already
+    revealed (``tau' < t``: the data of a step is known once it has passed); solve t, with none
+    revealed, takes the weight of solve t - 1, and at t = 0 the one prediction is used as it is.
+    With errors drawn afresh at every solve (the paper's "iid") the weights are about equal and
+    the mean has about ``1 / count`` of one prediction's error variance; when the errors' level
+    changes, the solves of the bad period lose their weight. The rule reads neither eps nor the
+    error model. Returns ``ltv_system.Predictions`` of the same horizon and batch.
+    """
+    T, k, size = predictions.T, predictions.k, predictions.layout.size
+    block = predictions.block(0, T)
+    shape = predictions.batch_shape
+    truth = ltv_system.step_data(system)  # [T, size]
+    received = np.zeros(shape + (T, T, size))  # [..., solve s, step tau]
+    inside = np.zeros((T, T), bool)
+    for j in range(k):
+        solves = np.arange(block.active(j))
+        received[..., solves, solves + j, :] = block.flat_offset(j)
+        inside[solves, solves + j] = True
+    squared = np.where(inside, ((received - truth[None, :, :]) ** 2).sum(axis=-1), 0.0)  # [..., s, tau]
+    revealed = np.concatenate([np.zeros(shape + (T, 1)), np.cumsum(squared, axis=-1)], axis=-1)  # up to tau < t
+    steps = np.concatenate([np.zeros((T, 1)), np.cumsum(inside, axis=-1)], axis=-1)
+    errors = np.zeros(shape + (T, k, size))
+    for t in range(T):
+        s = np.arange(t + 1)
+        known = steps[s, t]  # revealed steps of each solve by step t
+        mse = np.divide(revealed[..., s, t], known, out=np.full(shape + (t + 1,), np.nan), where=known > 0)
+        if t >= 1:
+            mse[..., t] = mse[..., t - 1]
+        weight = np.ones(shape + (t + 1,)) if t == 0 else 1.0 / np.maximum(mse, np.finfo(float).tiny)
+        taus = np.arange(t, min(t + k, T))
+        use = inside[:t + 1, taus]  # [s, tau]: solve s predicted tau
+        w = weight[..., :, None] * use  # [..., s, tau]
+        mean = np.einsum("...st,...stc->...tc", w, received[..., s[:, None], taus[None, :], :]) / w.sum(axis=-2)[..., None]
+        errors[..., t, : taus.size, :] = mean - predictions.base[..., taus, :]
+    return ltv_system.Predictions(base=predictions.base, k=k, layout=predictions.layout, errors=errors, scale=1.0)
+
+
+TIME_VARYING = ("fixed", "best-fixed", "averaged")  # the controllers a time-varying system runs (run_adaptive_horizon)
+
+
 DERIVED = ("best-fixed", "gaps-final")  # rows computed from other controllers' episodes (run_seed)
 OWN_RULES = ("plugin-horizon", "least-squares")  # told neither eps nor the error model
-NAMES = ("fixed",) + DERIVED + tuple(name for name in REGISTRY if name != "fixed")  # what CONTROLLERS may name
+NAMES = ("fixed",) + DERIVED + tuple(name for name in REGISTRY if name != "fixed") + ("averaged",)  # CONTROLLERS
 
 
 def expand(names, horizons):
@@ -564,6 +627,8 @@ def expand(names, horizons):
 
 def check(names, horizons):
     """Raise ValueError naming CONTROLLERS for a name that is not a controller of HORIZONS."""
+    if len(set(names)) != len(names):
+        raise ValueError(f"CONTROLLERS has duplicated names: {names}")
     for name in names:
         if name.startswith("fixed-"):
             k = name[len("fixed-"):]

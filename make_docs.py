@@ -32,6 +32,8 @@ PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
 BEST_HORIZON_DIR = "data/best_horizon"  # written by run_best_horizon.py
 BEST_HORIZON_STRENGTHS = (0.001, 0.01, 0.1, 0.316, 1.0)  # the rows of the best-horizon table
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
+PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # `make adaptive`; checked
+# when present
 # -----------------------------------------------------------------------------------------------
 
 NO_HORIZON = 100.0  # a best horizon whose mean regret exceeds this multiple of OPT's cost "does not work"
@@ -80,6 +82,23 @@ def adaptive_table(tables):
     return rows
 
 
+def paper_system_table(table, strengths):
+    """The rows of a paper-system table (docs/results.md): mean regret of best-fixed and averaged per setting."""
+    mean = table.groupby(["noise_type", "noise_strength", "controller"])["regret"].mean()
+    rows = []
+    for eps in strengths:
+        cells = [f"{eps:g}"]
+        for setting in ("disturbance", "full"):
+            at = {name: mean.get((setting, s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
+                  for name in ("best-fixed", "averaged")}
+            if any(value is None for value in at.values()) or not at:
+                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of both settings "
+                                             "in the paper-system folders")
+            cells += [f"{at['best-fixed']:.4g}", f"{at['averaged']:.4g}", f"{at['averaged'] / at['best-fixed']:.2g}"]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
 def copy_figures(s):
     target = Path(s["DOCS_DIR"]) / "figures"
     missing = [name for name in s["FIGURES"] if not (Path(s["FIGURE_DIR"]) / f"{name}.png").is_file()]
@@ -109,6 +128,15 @@ def main(argv=None):
     tables = [("results.md", "no-error regrets", published_table(grid)),
               ("results.md", "best horizons", best_horizon_table(best, opt_cost, s["BEST_HORIZON_STRENGTHS"])),
               ("results.md", "adaptive controllers", adaptive_table(adaptive))]
+    for folder in s["PAPER_SYSTEM_DIRS"]:
+        path = Path(folder) / "results.csv"
+        if not path.is_file():
+            print(f"skipping {path}: it does not exist (`make adaptive` makes it)")
+            continue
+        table = experiment.read_table(path, ("controller", "noise_type", "noise_strength", "regret"),
+                                      "run_adaptive_horizon.py")
+        tables.append(("results.md", f"the paper's system, {folder}",
+                       paper_system_table(table, s["BEST_HORIZON_STRENGTHS"])))
     copy_figures(s)
     stale = 0
     for page, name, lines in tables:

@@ -19,6 +19,11 @@ which data carries them; a model supports some of the types (:data:`REGISTRY`).
   regret): the "iid" errors of the prediction made at step t times ``(1 + t)^-BETA``, so their
   size is ``eps_t = eps (1 + t)^-BETA`` (BETA >= 0; 0 is "iid"). Supports every noise type (the
   nonlinear systems' predicted gamma, drawn apart, keeps its "iid" errors).
+- "growing:P" (errors that grow with the lookahead): the "iid" errors of lookahead j times
+  ``(1 + j)^P``, size ``eps (1 + j)^P`` (P >= 0; 0 is "iid"). Supports every noise type.
+- "regime" (a change of regime, as in the tests of self-tuning lambda-confident control): the
+  "iid" errors of the solves t < T // 4 at level eps, those after at eps / 100. Supports every
+  noise type.
 
 A model is named by ``NAME`` or, for a model with a parameter, ``NAME:VALUE`` (:func:`parse`).
 A model may also give ``error_covariance(k, n, parameter)``, the second moments of one solve's unit
@@ -55,10 +60,10 @@ class Iid:
 
 @dataclass(frozen=True)
 class ScaledDraws:
-    """The errors of an error source ``source`` with those of solve t scaled by ``factor[t]``."""
+    """The errors of an error source ``source`` with those of solve t, lookahead j scaled by ``factor[t, j]``."""
 
     source: object
-    factor: np.ndarray  # [T]
+    factor: np.ndarray  # [T, 1] (per solve) or [T, k] (per solve and lookahead)
 
     T = property(lambda self: self.source.T)
     k = property(lambda self: self.source.k)
@@ -66,7 +71,7 @@ class ScaledDraws:
     batch_shape = property(lambda self: self.source.batch_shape)
 
     def solves(self, t0, t1):
-        return self.source.solves(t0, t1) * self.factor[t0:t1, None, None]
+        return self.source.solves(t0, t1) * self.factor[t0:t1, :, None]
 
 
 class Decaying:
@@ -78,7 +83,39 @@ class Decaying:
     @staticmethod
     def draws(system, k, noise_types, seeds, draw_entries, parameter):
         source = Iid.draws(system, k, noise_types, seeds, draw_entries)
-        return ScaledDraws(source, (1.0 + np.arange(system.T)) ** -parameter)
+        return ScaledDraws(source, ((1.0 + np.arange(system.T)) ** -parameter)[:, None])
+
+
+class Growing:
+    """Errors of size ``eps (1 + j)^p`` at lookahead j (module docstring)."""
+
+    NOISE_TYPES = ltv_system.NOISE_TYPES
+    PARAMETER = "p"
+
+    @staticmethod
+    def draws(system, k, noise_types, seeds, draw_entries, parameter):
+        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
+        return ScaledDraws(source, np.broadcast_to((1.0 + np.arange(k)) ** parameter, (system.T, k)))
+
+    @staticmethod
+    def error_covariance(k, n, parameter):
+        """``[k, k, n, n]``: independent, ``(1 + j)^(2p) / 3`` at lookahead j."""
+        return Iid.error_covariance(k, n) * ((1.0 + np.arange(k)) ** (2 * parameter))[:, None, None, None]
+
+
+REGIME_FACTOR = 0.01  # "regime": the level of the errors after the first quarter of the episode, relative
+
+
+class Regime:
+    """Errors of level eps for the solves of the first quarter of the episode, eps / 100 after (module docstring)."""
+
+    NOISE_TYPES = ltv_system.NOISE_TYPES
+    PARAMETER = None
+
+    @staticmethod
+    def draws(system, k, noise_types, seeds, draw_entries, parameter=None):
+        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
+        return ScaledDraws(source, np.where(np.arange(system.T) < system.T // 4, 1.0, REGIME_FACTOR)[:, None])
 
 
 @dataclass(frozen=True)
@@ -137,7 +174,8 @@ class Cumulative:
         return shared[:, :, None, None] * np.eye(n) / 3.0
 
 
-REGISTRY = {"iid": Iid, "cumulative": Cumulative, "decaying": Decaying}  # name -> model
+REGISTRY = {"iid": Iid, "cumulative": Cumulative, "decaying": Decaying, "growing": Growing,
+            "regime": Regime}  # name -> model
 
 
 def parse(noise_model):

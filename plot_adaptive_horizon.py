@@ -8,7 +8,10 @@ model), for the first noise setting and strength of each:
   methods in colour, the own rules bold, oracle-statistics dashed;
 - ``adaptive_horizon_choices``: over the longest episode, the horizon BAPS and the plug-in rule
   play, GAPS's trust in every lookahead, and the lambda of self-tuning lambda-confident control
-  (first seed, first episode).
+  (first seed, first episode);
+- ``adaptive_horizon_paper_system``: from PAPER_SYSTEM_DIRS (the paper's system, every horizon
+  1..T), the seed-mean regret of the best fixed horizon in hindsight (per seed) and of the rule
+  "averaged" against eps, one panel per noise setting, one line style per folder's noise model.
 
 The best horizon of every error level of the paper's system (k*(eps), measured and predicted by
 the bound) is plot_best_horizon.py's.
@@ -16,7 +19,8 @@ the bound) is plot_best_horizon.py's.
     python plot_adaptive_horizon.py
     python plot_adaptive_horizon.py --adaptive_dirs=/tmp/a,/tmp/b --figure_dir=/tmp/fig
 
-Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png (and .pdf).
+Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png, adaptive_horizon_paper_system.png
+(and .pdf).
 """
 
 from pathlib import Path
@@ -29,6 +33,8 @@ import plotting
 
 # -----------------------------------------------------------------------------------------------
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
+PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # the same on --system=ltv
+# (`make adaptive`); optional
 FIGURE_DIR = "figures"  # output folder for the figures
 # -----------------------------------------------------------------------------------------------
 
@@ -127,6 +133,31 @@ def plot_choices(folder_and_table, figure_dir):
     plotting.save(fig, figure_dir, "adaptive_horizon_choices")
 
 
+def plot_paper_system(tables, figure_dir):
+    """Seed-mean regret of best-fixed and averaged against eps, per noise setting and noise model."""
+    settings = sorted({setting for table in tables for setting in table["noise_type"].unique()})
+    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 4.5), squeeze=False)
+    for ax, setting in zip(axes[0], settings):
+        for linestyle, table in zip(("-", "--", ":", "-."), tables):
+            model = table["noise_model"].iloc[0]
+            for name, colour in (("best-fixed", "black"), ("averaged", _OWN.get("least-squares"))):
+                rows = table[(table["noise_type"] == setting) & (table["controller"] == name)]
+                if not len(rows):
+                    continue
+                stats = plotting.seed_stats(rows, "noise_strength", "regret")
+                plotting.log_curve(ax, stats.index, stats["mean"], label=f"{name}, {model} errors", color=colour,
+                                   linestyle=linestyle)
+        ax.set_xscale("log")
+        ax.set_xlabel("noise strength eps")
+        ax.set_title(f"{setting} errors")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("regret, mean over seeds (diverged left out)")
+    axes[0, -1].legend(fontsize=7)
+    fig.suptitle("The paper's system: the best fixed horizon in hindsight (per seed) against the rule 'averaged'")
+    fig.tight_layout()
+    plotting.save(fig, figure_dir, "adaptive_horizon_paper_system")
+
+
 def main(argv=None):
     s = experiment.configure(globals(), argv)
     tables = []
@@ -138,6 +169,11 @@ def main(argv=None):
             tables.append((Path(folder), table, _first_setting(table)))
     plot_costs([(folder, first) for folder, _, first in tables], s["FIGURE_DIR"])
     plot_choices(max(tables, key=lambda item: item[1]["episode_length"].iloc[0]), s["FIGURE_DIR"])
+    paper = [experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
+                                              experiment.makefile_command("run_adaptive_horizon.py", folder, "adaptive"))
+             for folder in s["PAPER_SYSTEM_DIRS"]]
+    if any(table is not None for table in paper):
+        plot_paper_system([table for table in paper if table is not None], s["FIGURE_DIR"])
 
 
 if __name__ == "__main__":

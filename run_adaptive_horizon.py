@@ -23,12 +23,14 @@ from tqdm import tqdm
 
 import adaptive
 import experiment
+import mpc
 import noise_models
 
 # -----------------------------------------------------------------------------------------------
-SYSTEM = "double-integrator"  # a time-invariant LQ system with terminal cost P (systems/): "double-integrator"
-NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance" or "none" (controllers read w)
-NOISE_MODEL = "cumulative"  # "cumulative" (the GAPS/BAPS code's) or "iid" (the paper's); see noise_models
+SYSTEM = "double-integrator"  # a system of systems/: time-invariant ones run every controller, the paper's "ltv"
+# (time-varying) runs fixed-<k>, best-fixed and averaged
+NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance", "none"; "full" on time-varying systems
+NOISE_MODEL = "cumulative"  # "cumulative" (the GAPS/BAPS code's), "iid" (the paper's), "growing:P", "regime"; see noise_models
 NOISE_STRENGTHS = (0.025,)  # eps
 CONTROLLERS = ("fixed", "best-fixed", "baps", "gaps", "gaps-final", "self-tuning-lambda", "oracle-statistics",
                "plugin-horizon", "least-squares")  # "fixed": fixed-<k> for every k of HORIZONS; see adaptive
@@ -37,6 +39,8 @@ EPISODE_LENGTH = 10_000  # T, steps
 EPISODES = 1  # episodes per seed, one after another; controllers keep what they learned
 SEEDS = (0,)  # noise seeds; episode e of seed S draws its errors with noise seed S + 1,000,003 e
 SYSTEM_SEED = 0  # seed of the disturbance w (the same in every episode)
+VARIANT = "published"  # the paper's system (--system=ltv): "published", "paper-text" or "bounded"; see ltv_system
+TERMINAL_COST = "dare"  # "dare" (what the time-invariant controllers assume) or, for the paper's system, "myopic"
 OUT_DIR = "data/adaptive_horizon"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 # -----------------------------------------------------------------------------------------------
@@ -46,19 +50,31 @@ _EPISODE_SEED_STEP = 1_000_003  # noise seed of episode e of seed S: S + step * 
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], 0, s["EPISODE_LENGTH"], integer=True)
-    if max(s["HORIZONS"]) < 1:
-        raise experiment.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
     experiment.check_numbers("EPISODES", s["EPISODES"], 1, integer=True)
     if not s["CONTROLLERS"]:
         raise experiment.ConfigError("CONTROLLERS must not be empty")
+    experiment.check_system(system_settings(s))
+    reason = not_time_invariant(s)
+    shortest = 0 if reason is None else 1  # horizon 0, the LQR law, needs the DARE terminal cost
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], shortest, s["EPISODE_LENGTH"], integer=True)
+    if max(s["HORIZONS"]) < 1:
+        raise experiment.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
     adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
+    if reason is not None:
+        for name in s["CONTROLLERS"]:
+            if name not in adaptive.TIME_VARYING and not name.startswith("fixed-"):
+                raise experiment.ConfigError(
+                    f"CONTROLLERS: {name!r} needs a time-invariant system with the DARE terminal cost (SYSTEM "
+                    f"{s['SYSTEM']!r}: {reason}); this one runs fixed, fixed-<k>, best-fixed and averaged")
+        return
+    if s["TERMINAL_COST"] != "dare":
+        raise experiment.ConfigError(f"TERMINAL_COST: the controllers of a time-invariant system assume 'dare', "
+                                     f"got {s['TERMINAL_COST']!r}")
+    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
+    if "averaged" in s["CONTROLLERS"]:
+        raise experiment.ConfigError("CONTROLLERS: 'averaged' runs on time-varying systems (--system=ltv); a "
+                                     "time-invariant one has least-squares, which also uses every prediction")
     module = experiment.system_module(s)
-    try:
-        adaptive.Plant.of(experiment.make_system(system_settings(s), 2))
-    except ValueError as error:
-        raise experiment.ConfigError(f"SYSTEM {s['SYSTEM']!r}: {error}") from None
     if "oracle-statistics" in s["CONTROLLERS"]:
         model, _ = noise_models.parse(s["NOISE_MODEL"])
         missing = [what for what, there in (("the system's disturbance_covariance", hasattr(module, "disturbance_covariance")),
@@ -70,10 +86,18 @@ def validate(s):
 
 
 def system_settings(s):
-    """The settings a system module reads (the adaptive study has no bounds, backends or terminal choice)."""
+    """The settings a system module reads: no bounds, no nonlinearity, its first backend."""
     module = experiment.system_module(s)
-    return dict(s, U_MAX=np.inf, X_MAX=np.inf, GAMMA=0.0, BACKEND=module.BACKENDS[0], TERMINAL_COST="dare",
-                VARIANT="paper-text")
+    return dict(s, U_MAX=np.inf, X_MAX=np.inf, GAMMA=0.0, BACKEND=module.BACKENDS[0])
+
+
+def not_time_invariant(s):
+    """None if the settings' system is time-invariant with the DARE terminal cost, else why not."""
+    try:
+        adaptive.Plant.of(experiment.make_system(system_settings(s), 2))
+    except ValueError as error:
+        return str(error).split("; ")[-1].removeprefix("the adaptive controllers need ")
+    return None
 
 
 def context(s, eps, K, n):
@@ -85,47 +109,100 @@ def context(s, eps, K, n):
     return {"covariance": (Cw, eps ** 2 * model.error_covariance(K, n, parameter))}
 
 
+def noise_seed(seed, episode):
+    return seed + _EPISODE_SEED_STEP * episode
+
+
 def episodes(s, system, plant, noise_type, eps, seed, K):
     """The episodes of one seed, built one at a time (at T = 10^6 one holds 224 MB of predictions)."""
     for e in range(s["EPISODES"]):
-        draws = noise_models.draws(s["NOISE_MODEL"], system, K, (noise_type,), (seed + _EPISODE_SEED_STEP * e,))
+        draws = noise_models.draws(s["NOISE_MODEL"], system, K, (noise_type,), (noise_seed(seed, e),))
         yield adaptive.Episode(plant, system.w, adaptive.predicted_disturbances(system, draws, eps))
 
 
-def chunk(s, noise_type, eps, seed):
-    """Rows and traces of every controller for one noise setting, strength and seed."""
+def time_invariant_chunk(s, noise_type, eps):
+    """Rows and traces of every controller of a time-invariant system, every seed (``adaptive.run_seed``)."""
     sys_s = system_settings(s)
     T, K = s["EPISODE_LENGTH"], max(s["HORIZONS"])
     system = experiment.make_system(sys_s, T)
     plant = adaptive.Plant.of(system)
     names = adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])
-    outcomes = adaptive.run_seed(names, s["HORIZONS"], context(s, eps, K, plant.A.shape[0]),
-                                 episodes(sys_s, system, plant, noise_type, eps, seed, K))
     truth = adaptive.Episode(plant, system.w, np.zeros((T, 1, plant.A.shape[0])))  # the same w in every episode
     opt, lqr = adaptive.opt_cost(truth), truth.fixed_cost(0)
     rows, trace = [], {"time": [], "horizon": [], "trust": []}
     times = adaptive.trace_times(T)
+    for seed in s["SEEDS"]:
+        outcomes = adaptive.run_seed(names, s["HORIZONS"], context(s, eps, K, plant.A.shape[0]),
+                                     episodes(sys_s, system, plant, noise_type, eps, seed, K))
+        for name in names:
+            for e, outcome in enumerate(outcomes[name]):
+                rows.append({"controller": name, "noise_type": noise_type, "noise_strength": eps, "seed": seed,
+                             "episode": e, "cost": outcome.cost, "cost_vs_lqr": outcome.cost / lqr,
+                             "opt_cost": opt, "regret": outcome.cost - opt,
+                             "diverged": not np.isfinite(outcome.cost)})
+                trace["time"].append(times)
+                trace["horizon"].append(outcome.horizon)
+                trace["trust"].append(outcome.trust)
+    return rows, {name: np.array(values) for name, values in trace.items()}
+
+
+def time_varying_chunk(s, noise_type, eps):
+    """Rows of fixed horizons, the best in hindsight and "averaged" on a time-varying system, every seed.
+
+    MPC is the system's own (its backend and TERMINAL_COST), every seed of an episode batched.
+    """
+    sys_s = dict(system_settings(s), NOISE_TYPES=(noise_type,), NOISE_STRENGTHS=(eps,))
+    T, K = s["EPISODE_LENGTH"], max(s["HORIZONS"])
+    system, opt = experiment.system_and_opt(sys_s, T)
+    names = adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])
+    runs = {}  # name -> per episode, the metrics of every seed
+    for e in range(s["EPISODES"]):
+        seeds = tuple(noise_seed(seed, e) for seed in s["SEEDS"])
+        for k in s["HORIZONS"]:
+            predictions = experiment.noisy_predictions(sys_s, system, k, seeds)
+            runs.setdefault(f"fixed-{k}", []).append(mpc.evaluate(system, opt, experiment.run_online(
+                sys_s, system, predictions, False)))
+        if "averaged" in names:
+            predictions = adaptive.averaged_predictions(experiment.noisy_predictions(sys_s, system, K, seeds), system)
+            runs.setdefault("averaged", []).append(mpc.evaluate(system, opt, experiment.run_online(
+                sys_s, system, predictions, False)))
+    totals = np.array([sum(m["cost"][0, 0] for m in runs[f"fixed-{k}"]) for k in s["HORIZONS"]])  # [horizons, seeds]
+    best = np.argmin(np.where(np.isfinite(totals), totals, np.inf), axis=0)  # per seed, in hindsight
+    rows, horizons = [], []
+    times = adaptive.trace_times(T)
     for name in names:
-        for e, outcome in enumerate(outcomes[name]):
-            rows.append({"controller": name, "noise_type": noise_type, "noise_strength": eps, "seed": seed,
-                         "episode": e, "cost": outcome.cost, "cost_vs_lqr": outcome.cost / lqr,
-                         "opt_cost": opt, "regret": outcome.cost - opt,
-                         "diverged": not np.isfinite(outcome.cost)})
-            trace["time"].append(times)
-            trace["horizon"].append(outcome.horizon)
-            trace["trust"].append(outcome.trust)
-    table = experiment.add_columns(pd.DataFrame(rows), episode_length=T, system=s["SYSTEM"],
+        for e in range(s["EPISODES"]):
+            for i, seed in enumerate(s["SEEDS"]):
+                if name == "best-fixed":
+                    k = s["HORIZONS"][best[i]]
+                    metrics = runs[f"fixed-{k}"][e]
+                else:
+                    k = K if name == "averaged" else int(name[len("fixed-"):])
+                    metrics = runs[name][e]
+                rows.append({"controller": name, "noise_type": noise_type, "noise_strength": eps, "seed": seed,
+                             "episode": e, "cost": metrics["cost"][0, 0, i], "cost_vs_lqr": np.nan,
+                             "opt_cost": metrics["opt_cost"][0, 0, i], "regret": metrics["regret"][0, 0, i],
+                             "diverged": bool(metrics["diverged"][0, 0, i])})
+                horizons.append(np.full(times.size, float(k)))
+    return rows, {"time": np.tile(times, (len(rows), 1)), "horizon": np.array(horizons)}
+
+
+def chunk(s, noise_type, eps):
+    """Rows and arrays of every controller, seed and episode of one noise setting and strength."""
+    kind = time_invariant_chunk if not_time_invariant(s) is None else time_varying_chunk
+    rows, arrays = kind(s, noise_type, eps)
+    table = experiment.add_columns(pd.DataFrame(rows), episode_length=s["EPISODE_LENGTH"], system=s["SYSTEM"],
                                    noise_model=s["NOISE_MODEL"], system_seed=s["SYSTEM_SEED"])
-    return table, {name: np.array(values) for name, values in trace.items()}
+    return table, arrays
 
 
 def main(argv=None):
     s = experiment.configure(globals(), argv, validate)
     started = experiment.now()
-    chunks = {f"{noise_type}_eps_{eps!r}_seed_{seed}": (noise_type, eps, seed)
-              for noise_type in s["NOISE_TYPES"] for eps in s["NOISE_STRENGTHS"] for seed in s["SEEDS"]}
+    chunks = {f"{noise_type}_eps_{eps!r}": (noise_type, eps) for noise_type in s["NOISE_TYPES"]
+              for eps in s["NOISE_STRENGTHS"]}
     with experiment.open_sweep(__file__, s, chunks) as sweep:
-        for key in tqdm(sweep.pending(), desc="seeds", unit="seed"):
+        for key in tqdm(sweep.pending(), desc="noise settings", unit="setting"):
             table, arrays = chunk(s, *chunks[key])
             sweep.save(key, table, **arrays)
         table = sweep.finish()

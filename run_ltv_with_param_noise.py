@@ -21,7 +21,8 @@ import parallel
 
 # -----------------------------------------------------------------------------------------------
 NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
-NOISE_MODEL = "iid"  # how errors depend on lookahead and time: "iid" (the paper's), "cumulative", "decaying:BETA"; see noise_models
+NOISE_MODEL = "iid"  # how errors depend on lookahead and time: "iid" (the paper's), "cumulative", "decaying:BETA",
+# "growing:P", "regime"; see noise_models
 NOISE_STRENGTHS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # eps: errors are eps * U(-1, 1)
 HORIZONS = tuple(range(10, 101, 10))  # prediction horizons k, in steps (1 <= k <= EPISODE_LENGTH; 0, no
 # predictions, with TERMINAL_COST "dare": the LQR law)

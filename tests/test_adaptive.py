@@ -147,6 +147,14 @@ def test_gaps_equals_its_step_by_step_statement():
     assert np.ptp(final) > 0  # the trusts moved: the check is not of the starting point
 
 
+def test_gaps_in_blocks_of_steps_is_gaps(monkeypatch):
+    _, episode = _episode(400, eps=0.05)
+    whole = adaptive.Gaps(7, None).run(episode)
+    monkeypatch.setattr(adaptive, "GAPS_BLOCK", 7)
+    blocks = adaptive.Gaps(7, None).run(episode)
+    np.testing.assert_array_equal(blocks.u, whole.u)
+
+
 def test_baps_equals_exp3_over_batches_step_by_step():
     _, episode = _episode(3000, eps=0.05)
     p, T, arms = episode.plant, episode.T, 8
@@ -276,10 +284,84 @@ def test_the_script_writes_every_controller_and_resumes(tmp_path):
     assert json.loads((tmp_path / "settings.json").read_text())["settings"]["EPISODES"] == 2
 
 
+def test_averaged_predictions_are_the_record_weighted_means_of_what_was_received():
+    T, k = 8, 4
+    system = ls.make_system(T, 100, "published")
+    predictions = ls.noisy_predictions(system, k, ("full", "disturbance"), (0.3,), (200, 201))
+    dense = predictions.dense()
+    received = system.layout.flatten({name: dense[name] for name in ls.FIELDS})  # [..., solve, lookahead, size]
+    out = adaptive.averaged_predictions(predictions, system).dense()
+    averaged = system.layout.flatten({name: out[name] for name in ls.FIELDS})
+    truth = ls.step_data(system)
+
+    def record(r, t):  # mean squared error of solve r over its steps revealed by step t (those < t)
+        return np.mean([np.sum((received[..., r, q - r, :] - truth[q]) ** 2, axis=-1)
+                        for q in range(r, min(r + k, T)) if q < t], axis=0)
+
+    for t in range(T):
+        for tau in range(t, min(t + k, T)):
+            solves = [s for s in range(t + 1) if tau - s < k]
+            weights = [1.0 if t == 0 else 1.0 / record(min(s, t - 1), t) for s in solves]
+            expected = sum(w[..., None] * received[..., s, tau - s, :] if t else received[..., s, tau - s, :]
+                           for w, s in zip(weights, solves)) / (sum(weights)[..., None] if t else 1.0)
+            np.testing.assert_allclose(averaged[..., t, tau - t, :], expected, rtol=1e-9, atol=1e-12)
+
+
+def test_averaged_predictions_do_not_read_eps():
+    system = ls.make_system(30, 100, "published")
+    draws = noise_models.draws("iid", system, 30, ("full",), (200,))
+    errors = np.concatenate([np.zeros((1, 1, 1, 30, 30, draws.columns.start)), draws.solves(0, 30)], axis=-1)
+    errors = np.concatenate([errors, np.zeros(errors.shape[:-1] + (system.layout.size - errors.shape[-1],))], axis=-1)
+    out = []
+    for eps, scale in ((0.1, 1.0), (0.5, 0.2)):  # the same predictions declared with two strengths
+        predictions = ls.Predictions(base=ls.step_data(system), k=30, layout=system.layout, errors=errors * scale,
+                                     scale=np.full((1, 1, 1), eps))
+        out.append(mpc.run_mpc(system, adaptive.averaged_predictions(predictions, system)).u)
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-14)
+
+
+def test_averaged_beats_the_best_fixed_horizon_on_the_paper_system():
+    system = ls.make_system(40, 100, "published")
+    opt = mpc.solve_opt(system)
+    seeds, eps = (200, 201, 202), (0.05, 0.5)
+    for model in ("iid", "regime"):
+        best = np.full((2, 2, 3), np.inf)
+        for k in range(1, 41):
+            predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), eps, seeds, noise_model=model)
+            best = np.minimum(best, mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"])
+        predictions = ls.noisy_predictions(system, 40, ("disturbance", "full"), eps, seeds, noise_model=model)
+        averaged = mpc.evaluate(system, opt, mpc.run_mpc(system, adaptive.averaged_predictions(predictions, system)))
+        assert np.all(averaged["regret"].mean(axis=-1) < best.mean(axis=-1)), model
+
+
+def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
+    args = ("--system=ltv", "--terminal_cost=myopic", "--noise_model=iid", "--noise_types=disturbance,full",
+            "--controllers=fixed,best-fixed,averaged", "--horizons=1,5,20", "--episode_length=20",
+            "--noise_strengths=0.1", "--seeds=200,201", "--system_seed=100")
+    done = _run(tmp_path, *args)
+    assert done.returncode == 0, done.stderr
+    table = pd.read_csv(tmp_path / "results.csv")
+    assert len(table) == 5 * 2 * 2 and table["cost_vs_lqr"].isna().all()
+    system = ls.make_system(20, 100, "published")
+    opt = mpc.solve_opt(system)
+    for k in (1, 5, 20):
+        predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), (0.1,), (200, 201))
+        regret = mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"][:, 0, :]
+        rows = table[table["controller"] == f"fixed-{k}"].sort_values(["noise_type", "seed"])
+        np.testing.assert_allclose(rows["regret"].to_numpy(), regret.ravel(), rtol=1e-12)
+    fixed = table[table["controller"].str.startswith("fixed-")].groupby(["noise_type", "seed"])["regret"].min()
+    best = table[table["controller"] == "best-fixed"].set_index(["noise_type", "seed"])["regret"]
+    np.testing.assert_allclose(best.sort_index().to_numpy(), fixed.sort_index().to_numpy())
+    refused = _run(tmp_path / "x", *args[:4], "--controllers=fixed,baps", "--horizons=1,5")
+    assert refused.returncode == 2 and "CONTROLLERS: 'baps' needs a time-invariant system" in refused.stderr
+
+
 @pytest.mark.parametrize("args, message", [
+    (("--controllers=averaged",), "CONTROLLERS: 'averaged' runs on time-varying systems"),
     (("--controllers=fixed-9",), "CONTROLLERS: 'fixed-9'"),
     (("--controllers=exp3",), "CONTROLLERS: 'exp3'"),
-    (("--system=ltv",), "SYSTEM 'ltv': the adaptive controllers need a time-invariant system"),
+    (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2"), "CONTROLLERS: 'baps' needs a time-invariant system"),
+    (("--terminal_cost=myopic",), "TERMINAL_COST: the controllers of a time-invariant system assume 'dare'"),
     (("--noise_model=decaying:0.5",), "oracle-statistics needs the noise model's error_covariance"),
     (("--noise_types=full", "--noise_model=iid"), "NOISE_TYPES: 'full' is not one of"),
     (("--horizons=0",), "HORIZONS: the largest horizon must be >= 1"),
@@ -296,15 +378,38 @@ def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refu
     for T in (300, 900):
         done = _run(tmp_path / f"T{T}", f"--episode_length={T}", "--seeds=0,1")
         assert done.returncode == 0, done.stderr
+    paper = _run(tmp_path / "ltv", "--system=ltv", "--terminal_cost=myopic", "--noise_model=iid",
+                 "--noise_types=disturbance,full", "--controllers=fixed,best-fixed,averaged", "--horizons=1,10",
+                 "--episode_length=10", "--noise_strengths=0.01,0.1", "--seeds=200,201")
+    assert paper.returncode == 0, paper.stderr
     plot = [sys.executable, "plot_adaptive_horizon.py", f"--adaptive_dirs={tmp_path}/T300,{tmp_path}/T900",
-            f"--figure_dir={tmp_path}/fig"]
+            f"--paper_system_dirs={tmp_path}/ltv,{tmp_path}/absent", f"--figure_dir={tmp_path}/fig"]
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert {p.name for p in (tmp_path / "fig").glob("*.png")} == {"adaptive_horizon_costs.png",
-                                                                  "adaptive_horizon_choices.png"}
+    assert f"skipping {tmp_path}/absent/results.csv" in done.stdout
+    assert {p.name for p in (tmp_path / "fig").glob("*.png")} == {
+        "adaptive_horizon_costs.png", "adaptive_horizon_choices.png", "adaptive_horizon_paper_system.png"}
     (tmp_path / "T900" / "trajectories.npz").write_bytes(b"not an npz")
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "trajectories.npz does not match the checksum" in done.stderr
-    missing = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/none", f"--figure_dir={tmp_path}/fig"],
+    missing = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/none", f"--paper_system_dirs={tmp_path}/none",
+                                          f"--figure_dir={tmp_path}/fig"],
                              cwd=ROOT, capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+def test_growing_and_regime_errors_scale_the_published_draws():
+    system = ls.make_system(40, 100, "published")
+    iid = noise_models.draws("iid", system, 10, ("full", "disturbance"), (200, 201)).solves(3, 17)
+    flat = noise_models.draws("growing:0", system, 10, ("full", "disturbance"), (200, 201)).solves(3, 17)
+    np.testing.assert_array_equal(flat, iid)
+    growing = noise_models.draws("growing:0.5", system, 10, ("full", "disturbance"), (200, 201)).solves(3, 17)
+    np.testing.assert_allclose(growing, iid * np.sqrt(1.0 + np.arange(10))[:, None], rtol=1e-15)
+    regime = noise_models.draws("regime", system, 10, ("full", "disturbance"), (200, 201)).solves(3, 17)
+    level = np.where(np.arange(3, 17) < 10, 1.0, noise_models.REGIME_FACTOR)  # T // 4 = 10
+    np.testing.assert_allclose(regime, iid * level[:, None, None], rtol=1e-15)
+    covariance = noise_models.Growing.error_covariance(3, 2, 1.0)
+    np.testing.assert_allclose(covariance[2, 2], 9.0 / 3.0 * np.eye(2))
+    assert not covariance[0, 1].any()
+    with pytest.raises(ValueError, match="needs its p"):
+        noise_models.parse("growing")

@@ -60,3 +60,6 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     adaptive = [pd.DataFrame({"controller": ["fixed-0", "gaps"], "cost_vs_lqr": [1.0, 0.74904]}),
                 pd.DataFrame({"controller": ["fixed-0"], "cost_vs_lqr": [1.0]})]
     assert make_docs.adaptive_table(adaptive) == ["| `fixed-0` | 1.0000 | 1.0000 |", "| `gaps` | 0.7490 | |"]
+    paper = pd.DataFrame({"controller": ["best-fixed", "averaged"] * 2, "noise_type": ["disturbance"] * 2 + ["full"] * 2,
+                          "noise_strength": 0.1, "regret": [0.066744, 0.0064252, 3.3054, 0.053439]})
+    assert make_docs.paper_system_table(paper, (0.1,)) == ["| 0.1 | 0.06674 | 0.006425 | 0.096 | 3.305 | 0.05344 | 0.016 |"]
