@@ -24,7 +24,7 @@ import experiment
 
 # -----------------------------------------------------------------------------------------------
 FIGURES = ("regret_heatmap_disturbance_regret", "regret_curve_disturbance_regret", "per_step_error",
-           "best_horizon_map", "adaptive_horizon_costs")  # the figures the README shows
+           "best_horizon_map", "adaptive_horizon_costs", "adaptive_horizon_paper_system")  # the figures the README shows
 FIGURE_DIR = "figures"  # where the plot scripts drew them
 DOCS_DIR = "docs"  # the documentation folder
 WIDTH = 1000  # largest width of a documentation figure, pixels
