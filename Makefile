@@ -75,7 +75,7 @@ asymptotics: .venv/installed
 
 # The README's figures (docs/figures/) redrawn from the current code, and the tables of docs/
 # checked against the data (make_docs.py exits 1 naming a table that differs).
-docs: figures
+docs: figures adaptive
 	$(PYTHON) make_docs.py
 
 test: .venv/installed
