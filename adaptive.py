@@ -20,7 +20,7 @@ Controllers (:data:`REGISTRY`, one name each, ``fixed-<k>`` with its horizon):
 
 - ``fixed-<k>``: MPC of horizon k (k = 0: the LQR law).
 - ``best-fixed``: not a controller but the baseline, per seed the fixed horizon of HORIZONS with
-  the least cost in hindsight (:func:`run_all` adds it).
+  the least cost in hindsight (:func:`run_seed` adds it, and ``gaps-final``).
 - ``baps``: EXP3 over the horizons 0..K in batches, as the published code runs it: batch
   ``2 (C/(1-rho))^(2/3) (T/(N log N))^(1/3)`` and rate ``(C/(1-rho) N T^2)^(-1/3) (log N)^(2/3)``
   (N = K + 1 arms, ``||F^j|| <= C rho^j``), loss of a batch its summed stage cost scaled by
@@ -70,6 +70,7 @@ REFIT = 100  # steps between refits of the own rules' estimates
 RIDGE = 1e-6  # ridge weight of the least-squares correction, relative to the mean squared prediction
 TRACE_POINTS = 200  # times at which a row's chosen horizon and trusts are kept (results' arrays)
 GAPS_BLOCK = 2**16  # steps whose GAPS matrices are formed at once
+NEED = "the controllers need a time-invariant discrete system with target 0 and the DARE terminal cost"
 
 
 @dataclass(frozen=True)
@@ -91,18 +92,24 @@ class Plant:
 
     @classmethod
     def of(cls, system):
-        """The plant of an ``ltv_system.LTVSystem`` that is time-invariant, discrete and regulated to 0."""
-        if system.variant != "paper-text":
-            raise ValueError("the adaptive controllers need a discrete system (variant 'paper-text')")
+        """The plant of an ``ltv_system.LTVSystem`` that is time-invariant, discrete, regulated to 0, with terminal cost P.
+
+        Otherwise ValueError ``"<NEED>: <why not>"``.
+        """
         fields = {"A": system.A, "B": system.B, "Q": system.Q[:-1], "R": system.R}
         varying = [name for name, M in fields.items() if np.ptp(M, axis=0).max() > 0]
-        if varying or np.any(system.xbar):
-            raise ValueError(f"the adaptive controllers need a time-invariant system with target 0; "
-                             f"{', '.join(varying) or 'xbar'} varies")
-        plant = cls(*(M[0].copy() for M in fields.values()))
-        if not np.allclose(system.Q[-1], plant.P, rtol=1e-9, atol=1e-12):
-            raise ValueError("the adaptive controllers need the terminal cost P of the DARE (TERMINAL_COST dare)")
-        return plant
+        if system.variant != "paper-text":
+            why = f"its variant {system.variant!r} is a continuous model (Euler steps)"
+        elif varying:
+            why = f"its {', '.join(varying)} vary over time"
+        elif np.any(system.xbar):
+            why = "its target xbar is not 0"
+        else:
+            plant = cls(*(M[0].copy() for M in fields.values()))
+            if np.allclose(system.Q[-1], plant.P, rtol=1e-9, atol=1e-12):
+                return plant
+            why = "its terminal cost is not the DARE matrix P"
+        raise ValueError(f"{NEED}: {why}")
 
     def gains(self, K):
         """``M [K, m, n]``: ``M_i = S^-1 B' (F')^i P``, the feedforward gain of lookahead i."""
@@ -394,7 +401,6 @@ class SelfTuningLambda:
         eta, etahat = _impacts(p, _windows(episode)), _impacts(p, episode.what)  # [K, T, n]
         inner = ((eta @ p.H) * etahat).sum(axis=-1)  # [K, T]
         square = ((etahat @ p.H) * etahat).sum(axis=-1)
-        # At step t the solves s < t are revealed to d = min(K, t - s) steps of their window.
         # At step t (w_0..w_{t-1} revealed) solve s < t is known to d = min(K, t - s) lookaheads.
         full_num = np.concatenate([[0.0], np.cumsum(inner[K - 1])])
         full_den = np.concatenate([[0.0], np.cumsum(square[K - 1])])
@@ -576,7 +582,8 @@ def averaged_predictions(predictions, system):
     With errors drawn afresh at every solve (the paper's "iid") the weights are about equal and
     the mean has about ``1 / count`` of one prediction's error variance; when the errors' level
     changes, the solves of the bad period lose their weight. The rule reads neither eps nor the
-    error model. Returns ``ltv_system.Predictions`` of the same horizon and batch.
+    error model. Returns ``ltv_system.Predictions`` of the same horizon and batch. It holds every
+    received prediction, ``T x T`` layout vectors per episode: meant for episodes of hundreds of steps.
     """
     T, k, size = predictions.T, predictions.k, predictions.layout.size
     block = predictions.block(0, T)

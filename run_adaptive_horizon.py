@@ -96,7 +96,7 @@ def not_time_invariant(s):
     try:
         adaptive.Plant.of(experiment.make_system(system_settings(s), 2))
     except ValueError as error:
-        return str(error).split("; ")[-1].removeprefix("the adaptive controllers need ")
+        return str(error).removeprefix(f"{adaptive.NEED}: ")
     return None
 
 
