@@ -97,8 +97,8 @@ def test_noise_models_refuse_the_noise_types_they_do_not_support():
     with pytest.raises(ValueError, match=r"NOISE_TYPES: the noise model 'cumulative' supports \('none', 'disturbance'\) "
                                          r"only, not 'full'"):
         noise_models.check("cumulative", ("disturbance", "full"))
-    with pytest.raises(ValueError, match="NOISE_MODEL: 'growing' is not one of"):
-        noise_models.check("growing", ("disturbance",))
+    with pytest.raises(ValueError, match="NOISE_MODEL: 'shrinking' is not one of"):
+        noise_models.check("shrinking", ("disturbance",))
     noise_models.check("iid", ls.NOISE_TYPES)
 
 
@@ -122,7 +122,7 @@ def test_the_grid_script_reproduces_the_gaps_ratios(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (("--noise_model=cumulative", "--noise_types=disturbance,full"),
      "error: NOISE_TYPES: the noise model 'cumulative' supports ('none', 'disturbance') only, not 'full'"),
-    (("--noise_model=regime",), "error: NOISE_MODEL: 'regime' is not one of ('iid', 'cumulative', 'decaying')"),
+    (("--noise_model=shrinking",), "error: NOISE_MODEL: 'shrinking' is not one of ('iid', 'cumulative', 'decaying', 'growing', 'regime')"),
     (("--horizons=0,5",), "error: HORIZONS: 0 is outside the allowed range [1, 100]"),
 ])
 def test_bad_noise_settings_are_refused_in_one_line(tmp_path, args, message):
