@@ -47,11 +47,13 @@ import numpy as np
 from tqdm import tqdm
 
 import ltv_system
+import qp_batched
 from ltv_system import discretize
 
-BACKENDS = ("riccati", "cvxpy", "dpp")
+BACKENDS = ("riccati", "cvxpy", "dpp", "batched")
 TERMINAL_COSTS = ("myopic", "zero", "dare", "oracle")
 DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged
+CLARABEL_OPTIONS = {}  # keyword settings of Clarabel in the CVXPY backends and OPT (tests set tight tolerances)
 ENTRY_PATH_2X2 = True  # riccati_step runs on 2x2 entries for n = m = 2 (benchmark.py times it against the general path)
 
 
@@ -327,8 +329,10 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     """Online MPC episodes, one per batch index of ``predictions`` (``ltv_system.Predictions``).
 
     ``backend``: "riccati" (exact, batched, unconstrained only), "cvxpy" (every window built anew
-    in CVXPY, the reference) or "dpp" (one CVXPY problem per horizon compiled once and re-solved,
-    :class:`DppWindow`). ``progress``: with the CVXPY backends, True shows a progress bar over
+    in CVXPY, the reference), "dpp" (one CVXPY problem per horizon compiled once and re-solved,
+    :class:`DppWindow`) or "batched" (the windows of all episodes at a time step solved together by
+    an interior-point method on the Riccati sweep, ``qp_batched``). ``progress``: with the solver
+    backends, True shows a progress bar over
     solves; a tqdm bar passed here is advanced instead (one bar for a whole sweep).
     ``terminal_cost``: see :func:`terminal_values` (the published controller is "myopic").
     ``u_max``, ``x_max``: entrywise bounds on the inputs and predicted states of every window.
@@ -341,7 +345,7 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     constrained = np.isfinite(u_max) or np.isfinite(x_max)
     if constrained and backend == "riccati":
         raise ValueError("the riccati backend solves unconstrained problems only; "
-                         "with u_max or x_max use backend 'dpp' (or 'cvxpy')")
+                         "with u_max or x_max use backend 'dpp', 'batched' (or 'cvxpy')")
     if predictions.T != system.T:
         raise ValueError(f"predictions are for T={predictions.T} steps, the system has T={system.T}")
     if terminal_cost not in TERMINAL_COSTS:
@@ -351,6 +355,9 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     with np.errstate(over="ignore", invalid="ignore"):
         if backend == "riccati":
             x, u = _rollout_gains(system, *window_gains(predictions, system.variant, terminal_cost, opt))
+        elif backend == "batched":
+            terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
+            x, u, inaccurate, failed = qp_batched.rollout(system, predictions, terminal, u_max, x_max, progress)
         else:
             terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
             x, u, inaccurate, failed = _cvxpy_rollout(system, predictions, terminal, progress, backend, u_max, x_max)
@@ -443,7 +450,7 @@ def _bounds(cp, x, u, u_max, x_max):
 
 def _solve(cp, problem, x, u):
     try:
-        problem.solve(solver=cp.CLARABEL)
+        problem.solve(solver=cp.CLARABEL, **CLARABEL_OPTIONS)
     except cp.error.SolverError:
         return np.full(x.shape, np.nan), np.full(u.shape, np.nan), "solver_error"
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):

@@ -47,7 +47,7 @@ HEAT_STD = 0.2  # standard deviation of each entry of the heat gains w_t
 PRICE = 0.5  # mean weight of the heating power in the cost
 DAY = 2 * np.pi / 10.0  # angular frequency of the day: one day is 10 units of time, 100 steps
 
-BACKENDS = mpc.BACKENDS  # "riccati", "cvxpy", "dpp"
+BACKENDS = mpc.BACKENDS  # "riccati", "cvxpy", "dpp", "batched"
 
 
 def check(s):

@@ -1,14 +1,16 @@
 """SYSTEM = "ltv-constrained": the paper's LTV data with the box bounds |u_i| <= U_MAX, |x_i| <= X_MAX.
 
 The bounds hold for the inputs and predicted states of every window and of OPT; the CVXPY backends
-of ``mpc.run_mpc`` solve it ("dpp" compiled once per horizon, "cvxpy" rebuilt at every solve).
+of ``mpc.run_mpc`` solve it ("dpp" compiled once per horizon, "cvxpy" rebuilt at every solve), and
+"batched", the windows of all episodes at a time step at once (``qp_batched``: an interior-point
+method on the batched Riccati sweep).
 """
 
 import mpc
 import systems
 from systems.ltv import make_system, noisy_predictions  # the LTV system's data and errors
 
-BACKENDS = ("dpp", "cvxpy")
+BACKENDS = ("dpp", "cvxpy", "batched")
 
 
 def check(s):

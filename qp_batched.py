@@ -1,0 +1,389 @@
+"""Box-constrained LQ windows solved in a batch: a primal-dual interior-point method on the Riccati sweep.
+
+Every window b of a batch is the problem of ``mpc``'s module docstring with bounds, halved (the
+same minimiser), over n steps::
+
+    min  1/2 sum_{j<n} (x_j - xbar_j)' Q_j (x_j - xbar_j) + u_j' R_j u_j  +  1/2 x_n' P x_n + p' x_n
+    s.t. x_{j+1} = Ad_j x_j + Bd_j u_j + c_j,   x_0 given,
+         |u_j| <= umax_j,  |x_{j+1}| <= xmax_j  (entrywise; an infinite bound is no bound).
+
+The iterates keep the dynamics exactly (x is the rollout of u), so only the bounds carry slacks
+and multipliers: for a bounded entry v with bound b, ``v + s+ = b`` and ``-v + s- = b`` with
+``s+-, z+- > 0``. Mehrotra's predictor-corrector: the Newton system of the perturbed KKT
+conditions, after the slacks and multipliers are eliminated, is an LQ problem in ``(dx, du)`` with
+``dx_0 = 0``, ``dx_{j+1} = Ad_j dx_j + Bd_j du_j``, the barrier Hessian
+``Sigma = z+/s+ + z-/s-`` added to the diagonals of Q and R, and the linear terms (``r+- `` the
+slack residuals, ``sigma mu`` the centring target, ``corr`` Mehrotra's second-order term)::
+
+    q = grad_v f + (sigma mu - corr+ + z+ r+) / s+  -  (sigma mu - corr- + z- r-) / s-
+
+It is solved by one backward Riccati sweep (the factors ``H^-1, K``, kept for the corrector) and a
+forward rollout. Steps go to a fraction ``TAU`` of the distance to the boundary, one length for
+primal and dual. The centring target stays above ``MU_FLOOR``: with ``s z`` near rounding the
+barrier Hessians reach 1e17 and the steps are noise. A window is optimal when its mean
+complementarity and slack residuals are below ``TOLERANCE`` and its last Newton step of the inputs
+below ``STEP_TOLERANCE``: the step, not the gradient of the Lagrangian, measures the distance of
+the inputs from the solution also where the predicted R is clipped to 1e-6 (a gradient of 1e-10
+is then an input error of 1e-4), and the multipliers, whose accuracy is limited by those large
+barrier Hessians, do not enter the inputs' steps. A window that reaches ``MAX_ITERATIONS`` is
+inaccurate if all three are below ``LOOSE_TOLERANCE`` and failed otherwise (an infeasible state
+box ends there). A window is frozen once optimal.
+
+A window shorter than the batch's arrays is one padded with steps that cost and move nothing:
+``Ad = I, Bd = 0, c = 0, Q = 0``, any positive definite R, no bounds; the terminal value then
+applies to its last real state.
+
+:func:`rollout` is online MPC with these windows: all episodes of a batch advance together, one
+time step at a time, and the windows of that step are one batched solve.
+
+Shapes (window steps n, batch B, states nx, inputs m), time leading so that a step of the
+sweeps is a contiguous slice: ``Q [n, B, nx, nx]``, ``R [n, B, m, m]``, ``xbar, c [n, B, nx]``,
+``Ad [n, B, nx, nx]``, ``Bd [n, B, nx, m]``, ``P [B, nx, nx]``, ``p [B, nx]``, ``x0 [B, nx]``;
+solutions ``u [n, B, m]``, ``x [n+1, B, nx]``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+import ltv_system
+
+TOLERANCE = 1e-10  # optimal: mean complementarity and slack residuals below this
+STEP_TOLERANCE = 1e-9  # optimal: the last Newton step of the inputs below this
+MU_FLOOR = 1e-11  # the centring target is at least this: s z does not collapse below rounding
+LOOSE_TOLERANCE = 1e-6  # inaccurate (applied, counted) below this after MAX_ITERATIONS, failed above
+MAX_ITERATIONS = 60  # interior-point iterations per solve
+TAU = 0.995  # fraction of the distance to the boundary a step may go
+SLACK_FLOOR = 1e-2  # initial slacks are at least this (times the bound, at most 1)
+OPTIMAL, INACCURATE, FAILED = 0, 1, 2  # solve statuses
+BLOCK_BYTES = 2**25  # :func:`rollout` draws the errors of this many bytes of solves at a time
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Solutions of a batch of windows (time-leading)."""
+
+    u: np.ndarray  # [n, B, m] inputs
+    x: np.ndarray  # [n+1, B, nx] predicted states
+    status: np.ndarray  # [B] OPTIMAL, INACCURATE or FAILED
+    iterations: int  # interior-point iterations run for the batch
+
+
+def _t(M):
+    return np.ascontiguousarray(np.swapaxes(M, -1, -2))
+
+
+def _mv(M, v):
+    """Products ``M [..., r, c] @ v [..., c]`` (einsum: several times faster than matmul for tiny matrices)."""
+    return np.einsum("...ij,...j->...i", M, v)
+
+
+def _inverse(H):
+    """Inverses of ``H [..., m, m]``; closed form for m <= 2 (numpy's batched inverse is slow for tiny matrices)."""
+    m = H.shape[-1]
+    if m == 1:
+        return 1.0 / H
+    if m == 2:
+        a, b, c, d = H[..., 0, 0], H[..., 0, 1], H[..., 1, 0], H[..., 1, 1]
+        det = a * d - b * c
+        out = np.empty_like(H)
+        out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
+        return out
+    return np.linalg.inv(H)
+
+
+def _diag(v):
+    """Diagonal matrices ``[..., d, d]`` from ``v [..., d]``."""
+    out = np.zeros(v.shape + (v.shape[-1],))
+    idx = np.arange(v.shape[-1])
+    out[..., idx, idx] = v
+    return out
+
+
+def _window_sum(a):
+    """The sum ``[B]`` over the entries ``[n, B, d]`` of each window (in two steps: numpy reduces over
+    non-adjacent axes slowly)."""
+    return a.sum(axis=0).sum(axis=-1)
+
+
+def _window_max(a):
+    """The largest of the entries ``[n, B, d]`` of each window, ``[B]``."""
+    return a.max(axis=0).max(axis=-1)
+
+
+def _window_min(a):
+    return a.min(axis=0).min(axis=-1)
+
+
+def _per_window(a):
+    """A window's value ``[B]`` broadcast against entries ``[n, B, d]``."""
+    return a[None, :, None]
+
+
+class _Box:
+    """The bounds ``|v| <= b`` of one group of entries ``v [n, B, d]`` (inputs or states), their
+    slacks and multipliers. Entries without a bound keep ``s = 1, z = 0`` and take no part."""
+
+    def __init__(self, v, bound):
+        b = np.broadcast_to(bound, v.shape)
+        self.mask = np.isfinite(b).astype(float)
+        self.b = np.where(self.mask > 0, b, 0.0)
+        floor = np.minimum(SLACK_FLOOR * self.b, 1.0)
+        free = 1.0 - self.mask
+        self.s_up = np.maximum(self.b - v, floor) * self.mask + free
+        self.s_lo = np.maximum(self.b + v, floor) * self.mask + free
+        self.z_up, self.z_lo = self.mask / self.s_up, self.mask / self.s_lo
+        self.count = _window_sum(self.mask)
+
+    def residuals(self, v):
+        """Slack residuals ``r+ = v + s+ - b``, ``r- = -v + s- - b`` (zero for no bound)."""
+        return (v + self.s_up - self.b) * self.mask, (-v + self.s_lo - self.b) * self.mask
+
+    def complementarity(self):
+        """Sum of ``s z`` over the entries of each window, ``[B]``."""
+        return _window_sum(self.s_up * self.z_up + self.s_lo * self.z_lo)
+
+    def hessian(self):
+        return self.z_up / self.s_up + self.z_lo / self.s_lo
+
+    def linear(self, v, target, corr_up=0.0, corr_lo=0.0):
+        """The term of the Newton step's linear cost; ``target [B]``: sigma mu of each window."""
+        r_up, r_lo = self.residuals(v)
+        target = _per_window(target) * self.mask
+        return (target - corr_up + self.z_up * r_up) / self.s_up - (target - corr_lo + self.z_lo * r_lo) / self.s_lo
+
+    def directions(self, v, dv, target, corr_up=0.0, corr_lo=0.0):
+        """Slack and multiplier steps ``(ds+, ds-, dz+, dz-)`` for the primal step ``dv``."""
+        r_up, r_lo = self.residuals(v)
+        target = _per_window(target) * self.mask
+        ds_up, ds_lo = (-r_up - dv) * self.mask, (-r_lo + dv) * self.mask
+        dz_up = (target - corr_up - self.s_up * self.z_up - self.z_up * ds_up) / self.s_up
+        dz_lo = (target - corr_lo - self.s_lo * self.z_lo - self.z_lo * ds_lo) / self.s_lo
+        return ds_up, ds_lo, dz_up * self.mask, dz_lo * self.mask
+
+    def step_limit(self, directions):
+        """The largest step ``[B]`` that keeps every slack and multiplier positive (inf: any)."""
+        alpha = np.full(self.mask.shape[1], np.inf)
+        for value, d in zip((self.s_up, self.s_lo, self.z_up, self.z_lo), directions):
+            ratio = np.where(d < 0, -value / np.where(d < 0, d, -1.0), np.inf)
+            alpha = np.minimum(alpha, _window_min(ratio))
+        return alpha
+
+    def complementarity_after(self, directions, alpha):
+        """Sum of ``s z`` of each window after a step of length ``alpha [B]``."""
+        a = _per_window(alpha)
+        ds_up, ds_lo, dz_up, dz_lo = directions
+        total = (self.s_up + a * ds_up) * (self.z_up + a * dz_up) + (self.s_lo + a * ds_lo) * (self.z_lo + a * dz_lo)
+        return _window_sum(total * self.mask)
+
+    def advance(self, directions, alpha):
+        a = _per_window(alpha)
+        ds_up, ds_lo, dz_up, dz_lo = directions
+        self.s_up, self.s_lo = self.s_up + a * ds_up, self.s_lo + a * ds_lo
+        self.z_up, self.z_lo = self.z_up + a * dz_up, self.z_lo + a * dz_lo
+
+
+class _Window:
+    """The data of a batch of windows, with the transposes and stacked ``[Ad Bd]`` the sweeps use."""
+
+    def __init__(self, Q, R, xbar, Ad, Bd, c, P, p):
+        self.Q, self.R, self.xbar, self.Ad, self.Bd, self.c = Q, R, xbar, Ad, Bd, c
+        self.P, self.p = 0.5 * (P + _t(P)), p
+        self.n, self.nx, self.m = Bd.shape[0], Bd.shape[-2], Bd.shape[-1]
+        self.AB = np.concatenate([Ad, Bd], axis=-1)  # [n, B, nx, nx + m]
+        self.ABt = _t(self.AB)
+        self.Adt, self.Bdt = _t(Ad), _t(Bd)
+
+    def rollout(self, x0, u):
+        """States ``[n+1, B, nx]`` of the inputs ``u`` from ``x0`` (with ``c``: the iterate)."""
+        x = np.empty((self.n + 1,) + x0.shape)
+        x[0] = x0
+        drive = _mv(self.Bd, u) + self.c
+        for j in range(self.n):
+            x[j + 1] = _mv(self.Ad[j], x[j]) + drive[j]
+        return x
+
+    def factor(self, sigma_x, sigma_u):
+        """Backward Riccati sweep of the Newton step's quadratic part, with the barrier Hessians
+        ``sigma_x [n, B, nx]`` (of x_1..x_n) and ``sigma_u [n, B, m]`` on the diagonals: ``H^-1
+        [n, B, m, m]``, the gains ``K = H^-1 Bd' P Ad [n, B, m, nx]``, the closed loops
+        ``Acl = Ad - Bd K`` and the transposes of both."""
+        nx, n = self.nx, self.n
+        R = self.R + _diag(sigma_u)
+        Q = self.Q[1:] + _diag(sigma_x[:-1])  # of x_1..x_{n-1}
+        Hinv = np.empty(R.shape)
+        K = np.empty(R.shape[:-1] + (nx,))
+        P = self.P + _diag(sigma_x[n - 1])
+        for j in range(n - 1, -1, -1):
+            M = self.ABt[j] @ (P @ self.AB[j])  # [[Ad'P Ad, Ad'P Bd], [Bd'P Ad, Bd'P Bd]]
+            Hinv[j] = _inverse(R[j] + M[:, nx:, nx:])
+            K[j] = Hinv[j] @ M[:, nx:, :nx]
+            if j > 0:
+                P = Q[j - 1] + M[:, :nx, :nx] - M[:, :nx, nx:] @ K[j]
+        Acl = self.Ad - self.Bd @ K
+        return Hinv, K, _t(K), Acl, _t(Acl)
+
+    def solve(self, factor, q, r):
+        """The Newton step ``(dx [n+1, B, nx], du [n, B, m])`` for linear terms ``q [n+1, B, nx]`` of
+        the states (``q[0]`` unused) and ``r [n, B, m]`` of the inputs, with the kept factors.
+
+        With ``du_j = -K_j dx_j - kff_j``, ``kff_j = H_j^-1 (r_j + Bd_j' p_{j+1})``, the affine term of
+        the value function obeys ``p_j = q_j - K_j' r_j + Acl_j' p_{j+1}`` (as ``G' H^-1 = K'`` for
+        ``G = Bd' P Ad``), and the states ``dx_{j+1} = Acl_j dx_j - Bd_j kff_j``: one product per
+        step each way, the rest vectorised over the window.
+        """
+        Hinv, K, Kt, Acl, Aclt = factor
+        n = self.n
+        p = np.empty(q.shape)  # p[j]: the affine term of the value function of step j
+        p[n] = q[n]
+        own = q[1:n] - _mv(Kt[1:], r[1:])
+        for j in range(n - 1, 0, -1):
+            p[j] = own[j - 1] + _mv(Aclt[j], p[j + 1])
+        kff = _mv(Hinv, r + _mv(self.Bdt, p[1:]))
+        drive = -_mv(self.Bd, kff)
+        dx = np.zeros(q.shape)
+        for j in range(n):
+            dx[j + 1] = _mv(Acl[j], dx[j]) + drive[j]
+        return dx, -_mv(K, dx[:n]) - kff
+
+    def gradients(self, x, u):
+        """The cost's gradient in the states ``[n+1, B, nx]`` (row 0 unused) and inputs ``[n, B, m]``."""
+        q = np.zeros(x.shape)
+        q[1: self.n] = _mv(self.Q[1:], x[1: self.n] - self.xbar[1:])
+        q[self.n] = _mv(self.P, x[self.n]) + self.p
+        return q, _mv(self.R, u)
+
+
+def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
+    """Solve a batch of box-constrained LQ windows (module docstring) by Mehrotra's predictor-corrector.
+
+    Time-leading data: ``Q [n, B, nx, nx]``, ``R [n, B, m, m]``, ``xbar, c [n, B, nx]``, ``Ad [n, B,
+    nx, nx]``, ``Bd [n, B, nx, m]``; the terminal value ``P [B, nx, nx]``, ``p [B, nx]``; the first
+    states ``x0 [B, nx]``; ``u_max``, ``x_max`` broadcast to ``[n, B, m]`` and ``[n, B, nx]`` (the
+    bounds of ``u_j`` and ``x_{j+1}``). The iterates start from u = 0 and its rollout, whose states
+    need not be inside their box: the slacks start at least ``SLACK_FLOOR`` times the bound.
+    Returns a :class:`Solution`; the inputs and states of a failed window are NaN.
+    """
+    window = _Window(Q, R, xbar, Ad, Bd, c, P, p)
+    B, n = x0.shape[0], window.n
+    u = np.zeros((n, B, window.m))
+    x = window.rollout(x0, u)
+    boxes = {"u": _Box(u, u_max), "x": _Box(x[1:], x_max)}
+    boxes = {name: box for name, box in boxes.items() if box.mask.any()}
+    pairs = np.maximum(2 * sum(box.count for box in boxes.values()), 1)  # complementarity pairs per window
+    no_correction = (0.0, 0.0)
+    done = np.zeros(B, dtype=bool)
+    step = np.full(B, np.inf)  # the largest entry of the last Newton step of the inputs
+    iterations = 0
+
+    def measures():
+        """Mean complementarity and largest slack residual of each window ``[B]``."""
+        v = {"u": u, "x": x[1:]}
+        mu = sum(box.complementarity() for box in boxes.values()) / pairs
+        primal = np.zeros(B)
+        for name, box in boxes.items():
+            for r in box.residuals(v[name]):
+                primal = np.maximum(primal, _window_max(np.abs(r)))
+        return mu, primal
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        while True:
+            mu, primal = measures()
+            done |= (mu <= TOLERANCE) & (primal <= TOLERANCE) & (step <= STEP_TOLERANCE)
+            if done.all() or iterations == MAX_ITERATIONS:
+                break
+            iterations += 1
+            v = {"u": u, "x": x[1:]}
+            sigma = {name: box.hessian() for name, box in boxes.items()}
+            factor = window.factor(sigma.get("x", np.zeros((n, B, window.nx))),
+                                   sigma.get("u", np.zeros((n, B, window.m))))
+            q, r = window.gradients(x, u)
+
+            def newton(target, corr):
+                q_step, r_step = q.copy(), r.copy()
+                if "x" in boxes:
+                    q_step[1:] += boxes["x"].linear(v["x"], target, *corr.get("x", no_correction))
+                if "u" in boxes:
+                    r_step += boxes["u"].linear(v["u"], target, *corr.get("u", no_correction))
+                dx, du = window.solve(factor, q_step, r_step)
+                dv = {"u": du, "x": dx[1:]}
+                directions = {name: box.directions(v[name], dv[name], target, *corr.get(name, no_correction))
+                              for name, box in boxes.items()}
+                alpha = np.full(B, np.inf)
+                for name, box in boxes.items():
+                    alpha = np.minimum(alpha, box.step_limit(directions[name]))
+                return dx, du, directions, alpha
+
+            _, _, affine, alpha = newton(np.zeros(B), {})  # the predictor: no centring
+            alpha = np.minimum(1.0, alpha)
+            mu_affine = sum(box.complementarity_after(affine[name], alpha) for name, box in boxes.items()) / pairs
+            centring = np.where(mu > 0, np.clip(mu_affine / np.where(mu > 0, mu, 1.0), 0.0, 1.0) ** 3, 0.0)
+            corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()}  # Mehrotra's ds dz
+            dx, du, directions, alpha = newton(np.maximum(centring * mu, MU_FLOOR), corr)
+            alpha = np.where(done, 0.0, np.minimum(1.0, TAU * alpha))
+            step = np.where(done, step, _window_max(np.abs(du)))
+            u, x = u + _per_window(alpha) * du, x + _per_window(alpha) * dx
+            for name, box in boxes.items():
+                box.advance(directions[name], alpha)
+    finite = np.isfinite(mu) & np.isfinite(primal) & np.isfinite(step) & np.isfinite(_window_sum(u))
+    loose = finite & (mu <= LOOSE_TOLERANCE) & (primal <= LOOSE_TOLERANCE) & (step <= LOOSE_TOLERANCE)
+    status = np.where(done, OPTIMAL, np.where(loose, INACCURATE, FAILED))
+    failed = _per_window(status == FAILED)
+    return Solution(u=np.where(failed, np.nan, u), x=np.where(failed, np.nan, x), status=status,
+                    iterations=iterations)
+
+
+def _block_windows(block):
+    """The predicted windows of a block of solves as flat vectors ``[t1 - t0, k, B, size]``, time-leading
+    (B the flattened batch; entries past a solve's window are zero and unused)."""
+    size, B = block.t1 - block.t0, int(np.prod(block.batch_shape))
+    out = np.zeros((size, block.k, B, block.layout.size))
+    for j in range(block.k):
+        active = block.active(j)
+        out[:active, j] = np.moveaxis(block.flat_offset(j).reshape(B, active, -1), 0, 1)
+    return out
+
+
+def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=False):
+    """Online MPC of every episode of ``predictions`` with one batched solve per time step.
+
+    ``terminal``: the terminal values ``(P [..., T, n, n], p [..., T, n])`` of every solve
+    (``mpc.terminal_values``). As in ``mpc.receding_horizon``: the first input of a window's plan
+    goes to the true dynamics; a failed solve applies u = 0 and is counted, an inaccurate one is
+    applied and counted; once a state is not finite or beyond 1e6 (diverged) the episode's inputs
+    are NaN. (A start from the previous plan shifted by one step, with slacks at least
+    ``SLACK_FLOOR`` times the bound, took more iterations than the start from u = 0.)
+    ``progress``: True for a progress bar over solves, or a tqdm bar to advance. Returns
+    ``x [..., T+1, n]``, ``u [..., T, m]`` and the counts of inaccurate and failed solves ``[...]``.
+    """
+    T, k, n, m = predictions.T, predictions.k, predictions.layout.n, predictions.layout.m
+    lead = predictions.batch_shape
+    B = int(np.prod(lead))
+    P_end = np.broadcast_to(terminal[0], lead + (T, n, n)).reshape(B, T, n, n)
+    p_end = np.broadcast_to(terminal[1], lead + (T, n)).reshape(B, T, n)
+    windows = ltv_system.window_lengths(T, k)
+    x, u = np.zeros((B, T + 1, n)), np.zeros((B, T, m))
+    inaccurate, failed = np.zeros(B, dtype=int), np.zeros(B, dtype=int)
+    own_bar = not hasattr(progress, "update")
+    bar = tqdm(total=B * T, desc="batched solves", unit="solve", disable=not progress) if own_bar else progress
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            for block in predictions.blocks(BLOCK_BYTES):
+                data = _block_windows(block)
+                for t in range(block.t0, block.t1):
+                    d = predictions.layout.fields(data[t - block.t0, : windows[t]])
+                    Ad, Bd, c = ltv_system.discretize(d["A"], d["B"], d["w"], system.variant)
+                    live = np.all(np.isfinite(x[:, t]), axis=-1) & (np.abs(x[:, t]).max(axis=-1) < 1e6)
+                    solution = solve_windows(d["Q"], d["R"], d["xbar"], Ad, Bd, c, P_end[:, t], p_end[:, t],
+                                             np.where(live[:, None], x[:, t], 0.0), u_max, x_max)
+                    solved = solution.status != FAILED
+                    u[:, t] = np.where((live & solved)[:, None], solution.u[0], np.where(live[:, None], 0.0, np.nan))
+                    inaccurate += live & (solution.status == INACCURATE)
+                    failed += live & ~solved
+                    x[:, t + 1] = ltv_system.step(system, t, x[:, t], u[:, t])
+                    bar.update(B)
+    finally:
+        if own_bar:
+            bar.close()
+    return (x.reshape(lead + (T + 1, n)), u.reshape(lead + (T, m)), inaccurate.reshape(lead), failed.reshape(lead))
