@@ -10,6 +10,15 @@
 3. The constrained system (|u| <= CONSTRAINED_U_MAX): solves per second of the DPP-compiled
    backend against the same problem built anew at every solve (the published code's approach),
    one episode each at every horizon of CONSTRAINED_HORIZONS, and their largest input difference.
+   The batched backend (``qp_batched``: the windows of all episodes at a time step solved at once)
+   against DPP on the same episodes: every noise setting and strength of the grid with the noise
+   seeds BATCHED_SEEDS, at every horizon of CONSTRAINED_HORIZONS; solves per second of each, their
+   ratio and largest input difference (DPP at Clarabel's default tolerance, which is off by up to
+   ~1e-4 in the inputs of windows whose predicted R is clipped to 1e-6; tests/test_batched.py
+   compares the two at tight tolerance). With BATCHED_GRID, the default constrained grid
+   (``--system=ltv-constrained --backend=batched``) end to end for every WORKERS of
+   BATCHED_GRID_WORKERS, beside the DPP time of that grid estimated from the DPP rates (the rate
+   of the nearest sampled horizon for the others).
 4. The nonlinear backend (CasADi + IPOPT, one program per horizon re-solved with warm starts):
    solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
    the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS.
@@ -59,6 +68,9 @@ CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
 CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
 CONSTRAINED_HORIZONS = (10, 50)  # horizons of the timed constrained episodes
 CONSTRAINED_U_MAX = 0.5  # input bound of the constrained, nonlinear and pendulum episodes
+BATCHED_SEEDS = (200,)  # noise seeds of the episodes solved by both the batched and the DPP backend
+BATCHED_GRID = True  # also time the default constrained grid with the batched backend end to end
+BATCHED_GRID_WORKERS = (1, 0)  # WORKERS of those grid runs (0: the default, one Dask worker per core)
 NONLINEAR_GAMMA = 0.5  # strength of the nonlinearity of the timed nonlinear episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 THREAD_RUN = True  # also time network training for every thread count of THREAD_COUNTS (up to 2 minutes)
@@ -80,6 +92,8 @@ def validate(s):
     experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
     experiment.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
     experiment.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
+    experiment.check_numbers("BATCHED_SEEDS", s["BATCHED_SEEDS"], 0, integer=True)
+    experiment.check_numbers("BATCHED_GRID_WORKERS", s["BATCHED_GRID_WORKERS"], 0, integer=True)
     experiment.check_numbers("NONLINEAR_GAMMA", s["NONLINEAR_GAMMA"], -math.inf)
     experiment.check_numbers("THREAD_COUNTS", s["THREAD_COUNTS"], 0, integer=True)
     experiment.check_numbers("THREAD_STEPS", s["THREAD_STEPS"], 1, 10**6, integer=True)
@@ -141,6 +155,54 @@ def long_episodes(T, n_seeds):
     if status != 0:
         raise RuntimeError(f"the long-episode run failed (wait status {status})")
     return seconds, usage.ru_maxrss * 1024  # ru_maxrss is in KiB on Linux
+
+
+def batched_against_dpp(s, system):
+    """Rows of the batched backend against DPP on the same constrained episodes (section 3)."""
+    rows, dpp_rates = [], {}
+    n_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(s["BATCHED_SEEDS"])
+    for k in s["CONSTRAINED_HORIZONS"]:
+        predictions = ltv_system.noisy_predictions(system, k, grid.NOISE_TYPES, grid.NOISE_STRENGTHS,
+                                                   s["BATCHED_SEEDS"])
+        inputs, rates, counts = {}, {}, {}
+        for backend in ("batched", "dpp"):
+            t0 = time.perf_counter()
+            rollout = mpc.run_mpc(system, predictions, backend, u_max=s["CONSTRAINED_U_MAX"])
+            rates[backend] = n_episodes * system.T / (time.perf_counter() - t0)
+            inputs[backend] = rollout.u
+            counts[backend] = int(rollout.failed_solves.sum()), int(rollout.inaccurate_solves.sum())
+            rows.append({"measurement": f"constrained {backend} solves per second, {n_episodes} episodes at once, "
+                                        f"k = {k}", "episodes": n_episodes, "value": rates[backend]})
+        dpp_rates[k] = rates["dpp"]
+        ratio = rates["batched"] / rates["dpp"]
+        difference = float(np.abs(inputs["batched"] - inputs["dpp"]).max())
+        rows += [{"measurement": f"speed-up (batched / dpp), k = {k}", "episodes": n_episodes, "value": ratio},
+                 {"measurement": f"constrained max |u_batched - u_dpp|, k = {k}", "episodes": n_episodes,
+                  "value": difference}]
+        print(f"constrained, batched against dpp on {n_episodes} episodes, k = {k:3d}: {rates['batched']:.0f} "
+              f"against {rates['dpp']:.0f} solves/s, {ratio:.1f}x; max |du| = {difference:.1e}; failed/inaccurate "
+              f"solves batched {counts['batched']}, dpp {counts['dpp']}")
+    if s["BATCHED_GRID"]:
+        sampled = sorted(dpp_rates)
+        nearest = [dpp_rates[min(sampled, key=lambda h: abs(h - k))] for k in grid.HORIZONS]
+        grid_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(grid.SEEDS)
+        dpp_grid = float(sum(grid_episodes * grid.EPISODE_LENGTH / rate for rate in nearest))
+        rows.append({"measurement": "constrained dpp grid, estimated from the dpp rates [s]",
+                     "episodes": grid_episodes * len(grid.HORIZONS), "value": dpp_grid})
+        print(f"constrained dpp grid: estimated at {dpp_grid:.0f} s on one core")
+        for workers in s["BATCHED_GRID_WORKERS"]:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                grid.main(["--system=ltv-constrained", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
+                           f"--workers={workers}", f"--out_dir={tmp}"])
+                seconds = time.perf_counter() - t0
+            rows += [{"measurement": f"constrained batched grid, WORKERS = {workers}, end to end [s]",
+                      "episodes": grid_episodes * len(grid.HORIZONS), "value": seconds},
+                     {"measurement": f"speed-up (estimated dpp grid / batched grid, WORKERS = {workers})",
+                      "value": dpp_grid / seconds}]
+            print(f"constrained batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
+                  f"{dpp_grid / seconds:.0f}x the estimated dpp grid")
+    return rows
 
 
 def parallel_sweep(s):
@@ -206,6 +268,7 @@ def main(argv=None):
             print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
         difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
         rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "value": difference})
+    rows += batched_against_dpp(s, system)
     for name in ("nonlinear", "pendulum"):  # the settings of a grid script's --system=<name> --backend=ipopt
         settings = {"SYSTEM": name, "BACKEND": "ipopt", "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"],
                     "X_MAX": float("inf"), "NOISE_TYPES": ("full",), "NOISE_STRENGTHS": (s["CVXPY_NOISE_STRENGTH"],),
