@@ -24,7 +24,9 @@ per horizon k with the initial state and all predicted data as parameters (short
 padded with ``x+ = x`` steps, as in ``mpc.DppWindow``), and re-solves it with IPOPT, warm-started
 from the previous solve's plan shifted by one step. OPT is the full-horizon program with the true
 data, started from the optimum of the system linearized at x = 0. The status of every solve is
-counted.
+counted. Backend "batched" (:func:`run_nmpc`) solves the windows of all episodes at a time step at
+once instead (``qp_batched``: interior-point iterations whose Newton steps take the dynamics
+linearized along the current plan, on the batched Riccati sweep, with a line search).
 """
 
 from dataclasses import replace
@@ -33,6 +35,7 @@ import numpy as np
 
 import ltv_system
 import mpc
+import qp_batched
 from ltv_system import discretize
 
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8}
@@ -50,6 +53,19 @@ def phi(x, nonlinearity="coupled"):
     if nonlinearity == "pendulum":
         return np.concatenate([np.zeros_like(x[..., 1:]), np.sin(x[..., :1])], axis=-1)
     return np.sin(x[..., ::-1])
+
+
+def phi_jacobian(x, nonlinearity="coupled"):
+    """``d phi / dx`` at the states ``x [..., n]``, ``[..., n, n]``."""
+    _check_nonlinearity(nonlinearity)
+    n = x.shape[-1]
+    J = np.zeros(x.shape + (n,))
+    if nonlinearity == "pendulum":
+        J[..., n - 1, 0] = np.cos(x[..., 0])
+    else:
+        rows = np.arange(n)
+        J[..., rows, rows[::-1]] = np.cos(x[..., ::-1])
+    return J
 
 
 def jacobian(n, nonlinearity="coupled"):
@@ -214,20 +230,35 @@ def solve_opt(system, gamma, u_max=np.inf, nonlinearity="coupled"):
                    cost=float(ltv_system.trajectory_cost(system, x, u)), status=status)
 
 
+BACKENDS = ("ipopt", "batched")
+
+
 def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_max=np.inf, progress=False,
-             nonlinearity="coupled"):
+             nonlinearity="coupled", backend="ipopt"):
     """Online nonlinear MPC on the true nonlinear system, one episode per batch index.
 
     ``predictions`` (``ltv_system.Predictions``) and ``gamma_hat [..., T, k]`` share the batch
-    shape. A solve without a plan applies u = 0 and counts in ``failed_solves``; one that IPOPT
-    reports as only acceptable counts in ``inaccurate_solves``.
+    shape. ``backend``: "ipopt" (:class:`NlpWindow`, one window at a time) or "batched" (the
+    windows of all episodes at a time step at once: ``qp_batched``, an interior-point method with
+    Gauss-Newton steps on the batched Riccati sweep and a line search). A solve without a plan
+    applies u = 0 and counts in ``failed_solves``; one that IPOPT reports as only acceptable (or
+    the batched solver as inaccurate) counts in ``inaccurate_solves``.
     """
     if terminal_cost == "oracle":
         raise ValueError("terminal_cost 'oracle' is defined for the LTV system only")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     T, k, nx, m = predictions.T, predictions.k, predictions.layout.n, predictions.layout.m
     batch = predictions.batch_shape
     gamma_hat = np.broadcast_to(gamma_hat, batch + (T, k)).reshape(-1, T, k)
     terminal = mpc.terminal_values(predictions, system.variant, terminal_cost)
+    if backend == "batched":
+        drift = qp_batched.Drift(_gain(system.variant) * gamma_hat.reshape(batch + (T, k)),
+                                 lambda x: phi(x, nonlinearity), lambda x: phi_jacobian(x, nonlinearity))
+        x, u, inaccurate, failed = qp_batched.rollout(
+            system, predictions, terminal, u_max, np.inf, progress, drift,
+            lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t, nonlinearity))
+        return _nmpc_rollout(system, predictions, gamma_hat, nonlinearity, x, u, inaccurate, failed)
     fields, P_end, p_end = mpc.dense_episodes(predictions, terminal)
     n = ltv_system.window_lengths(T, k)
     window = NlpWindow(k, system.variant, u_max, nonlinearity, nx, m)
@@ -242,6 +273,13 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
     x, u, inaccurate, failed = mpc.receding_horizon(
         P_end.shape[0], T, nx, m, plan, lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t, nonlinearity), progress,
         "ipopt solves")
+    return _nmpc_rollout(system, predictions, gamma_hat, nonlinearity, x, u, inaccurate, failed)
+
+
+def _nmpc_rollout(system, predictions, gamma_hat, nonlinearity, x, u, inaccurate, failed):
+    """The :class:`mpc.Rollout` of flattened trajectories ``x [B, T+1, n]``, ``u [B, T, m]`` and counts ``[B]``,
+    with the published terminal cost of the last solve on the nonlinear predicted model."""
+    T, nx, m, batch = predictions.T, predictions.layout.n, predictions.layout.m, predictions.batch_shape
     with np.errstate(over="ignore", invalid="ignore"):
         x, u = x.reshape(batch + (T + 1, nx)), u.reshape(batch + (T, m))
         drift = _gain(system.variant) * gamma_hat[:, -1, 0].reshape(batch)[..., None] * phi(x[..., -2, :], nonlinearity)

@@ -103,7 +103,8 @@ def solve_opt(system, u_max=np.inf):
     return nonlinear_system.solve_opt(system, gravity(system.T), u_max, NONLINEARITY)
 
 
-def run_nmpc(system, predictions, gravity_hat, terminal_cost="myopic", u_max=np.inf, progress=False):
+def run_nmpc(system, predictions, gravity_hat, terminal_cost="myopic", u_max=np.inf, progress=False,
+             backend="ipopt"):
     """Online nonlinear MPC of the pendulum (``nonlinear_system.run_nmpc``)."""
     return nonlinear_system.run_nmpc(system, gravity(system.T), predictions, gravity_hat, terminal_cost, u_max,
-                                     progress, NONLINEARITY)
+                                     progress, NONLINEARITY, backend)

@@ -55,6 +55,9 @@ MU_FLOOR = 1e-11  # the centring target is at least this: s z does not collapse 
 LOOSE_TOLERANCE = 1e-6  # inaccurate (applied, counted) below this after MAX_ITERATIONS, failed above
 MAX_ITERATIONS = 60  # interior-point iterations per solve
 TAU = 0.995  # fraction of the distance to the boundary a step may go
+LINE_SEARCH_HALVINGS = 20  # nonlinear windows: at most this many halvings of a step
+ARMIJO = 1e-4  # nonlinear windows: the fraction of the predicted decrease of the merit a step must achieve
+MERIT_ROUNDING = 1e-13  # nonlinear windows: merit increases below this (relative) are rounding, not ascent
 SLACK_FLOOR = 1e-2  # initial slacks are at least this (times the bound, at most 1)
 OPTIMAL, INACCURATE, FAILED = 0, 1, 2  # solve statuses
 BLOCK_BYTES = 2**25  # :func:`rollout` draws the errors of this many bytes of solves at a time
@@ -184,11 +187,27 @@ class _Box:
         self.z_up, self.z_lo = self.z_up + a * dz_up, self.z_lo + a * dz_lo
 
 
-class _Window:
-    """The data of a batch of windows, with the transposes and stacked ``[Ad Bd]`` the sweeps use."""
+@dataclass(frozen=True)
+class Drift:
+    """The smooth term ``g phi(x)`` of nonlinear dynamics ``x+ = Ad x + Bd u + c + g phi(x)``."""
 
-    def __init__(self, Q, R, xbar, Ad, Bd, c, P, p):
-        self.Q, self.R, self.xbar, self.Ad, self.Bd, self.c = Q, R, xbar, Ad, Bd, c
+    g: np.ndarray  # gains, [n, B] in a window (solve_windows), [..., T, k] for every solve (rollout)
+    phi: object  # phi(x [..., nx]) -> [..., nx]
+    jacobian: object  # its Jacobian, x [..., nx] -> [..., nx, nx]
+
+    def window(self, t, n):
+        """The drift of the windows of solve t (n steps) of a flattened batch, gains ``[n, B]``."""
+        g = np.asarray(self.g)
+        return Drift(np.ascontiguousarray(g.reshape((-1,) + g.shape[-2:])[:, t, :n].T), self.phi, self.jacobian)
+
+
+class _Window:
+    """The data of a batch of windows, with the transposes and stacked ``[Ad Bd]`` the sweeps use.
+
+    ``drift``: a :class:`Drift` of gains ``[n, B]`` for nonlinear dynamics, or None."""
+
+    def __init__(self, Q, R, xbar, Ad, Bd, c, P, p, drift=None):
+        self.Q, self.R, self.xbar, self.Ad, self.Bd, self.c, self.drift = Q, R, xbar, Ad, Bd, c, drift
         self.P, self.p = 0.5 * (P + _t(P)), p
         self.n, self.nx, self.m = Bd.shape[0], Bd.shape[-2], Bd.shape[-1]
         self.AB = np.concatenate([Ad, Bd], axis=-1)  # [n, B, nx, nx + m]
@@ -196,13 +215,27 @@ class _Window:
         self.Adt, self.Bdt = _t(Ad), _t(Bd)
 
     def rollout(self, x0, u):
-        """States ``[n+1, B, nx]`` of the inputs ``u`` from ``x0`` (with ``c``: the iterate)."""
+        """States ``[n+1, B, nx]`` of the inputs ``u`` from ``x0`` (with ``c`` and the drift: the iterate)."""
         x = np.empty((self.n + 1,) + x0.shape)
         x[0] = x0
         drive = _mv(self.Bd, u) + self.c
         for j in range(self.n):
             x[j + 1] = _mv(self.Ad[j], x[j]) + drive[j]
+            if self.drift is not None:
+                x[j + 1] += self.drift.g[j][:, None] * self.drift.phi(x[j])
         return x
+
+    def linearized(self, x):
+        """The linear windows of the dynamics linearized along the states ``x [n+1, B, nx]``: ``Ad + g dphi/dx``
+        (their offsets are not needed: the Newton steps keep ``dx_0 = 0``)."""
+        Ad = self.Ad + self.drift.g[..., None, None] * self.drift.jacobian(x[:-1])
+        return _Window(self.Q, self.R, self.xbar, Ad, self.Bd, self.c, self.P, self.p)
+
+    def cost(self, x, u):
+        """The window cost of each window ``[B]`` (without the constant term of ``x_0``)."""
+        e = x[1: self.n] - self.xbar[1:]
+        stage = _window_sum(e * _mv(self.Q[1:], e)) + _window_sum(u * _mv(self.R, u))
+        return 0.5 * stage + 0.5 * np.sum(x[self.n] * _mv(self.P, x[self.n]), axis=-1) + np.sum(self.p * x[self.n], -1)
 
     def factor(self, sigma_x, sigma_u):
         """Backward Riccati sweep of the Newton step's quadratic part, with the barrier Hessians
@@ -255,7 +288,40 @@ class _Window:
         return q, _mv(self.R, u)
 
 
-def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
+def _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha):
+    """Backtracking on the barrier merit ``cost - target sum log s`` of nonlinear windows: ``alpha [B]``
+    halved (at most ``LINE_SEARCH_HALVINGS`` times) where the merit of the rolled-out step falls by
+    less than ``ARMIJO`` times the decrease its derivative along the Gauss-Newton step predicts
+    (up to rounding, ``MERIT_ROUNDING`` relative). Returns the step lengths and the states of the
+    accepted inputs."""
+    def barrier(a):
+        total = 0.0
+        for name, box in boxes.items():
+            ds_up, ds_lo = directions[name][:2]
+            logs = np.log(box.s_up + _per_window(a) * ds_up) + np.log(box.s_lo + _per_window(a) * ds_lo)
+            total = total + _window_sum(box.mask * logs)
+        return total
+
+    slope = _window_sum(q[1:] * dx[1:]) + _window_sum(r * du)
+    for name, box in boxes.items():
+        ds_up, ds_lo = directions[name][:2]
+        slope = slope - target * _window_sum(box.mask * (ds_up / box.s_up + ds_lo / box.s_lo))
+    base = window.cost(x, u) - target * barrier(np.zeros_like(alpha))
+    allowance = MERIT_ROUNDING * (1.0 + np.abs(base))
+    for _ in range(LINE_SEARCH_HALVINGS):
+        u_trial = u + _per_window(alpha) * du
+        x_trial = window.rollout(x[0], u_trial)
+        merit = window.cost(x_trial, u_trial) - target * barrier(alpha)
+        rejected = merit > base + ARMIJO * alpha * np.minimum(slope, 0.0) + allowance
+        if not rejected.any():
+            break
+        alpha = np.where(rejected, 0.5 * alpha, alpha)
+    else:  # the last halving is taken without a check
+        x_trial = window.rollout(x[0], u + _per_window(alpha) * du)
+    return alpha, x_trial
+
+
+def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, drift=None):
     """Solve a batch of box-constrained LQ windows (module docstring) by Mehrotra's predictor-corrector.
 
     Time-leading data: ``Q [n, B, nx, nx]``, ``R [n, B, m, m]``, ``xbar, c [n, B, nx]``, ``Ad [n, B,
@@ -264,8 +330,14 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
     bounds of ``u_j`` and ``x_{j+1}``). The iterates start from u = 0 and its rollout, whose states
     need not be inside their box: the slacks start at least ``SLACK_FLOOR`` times the bound.
     Returns a :class:`Solution`; the inputs and states of a failed window are NaN.
+
+    ``drift``: a :class:`Drift` with gains ``[n, B]`` makes the dynamics nonlinear,
+    ``x_{j+1} = Ad_j x_j + Bd_j u_j + c_j + g_j phi(x_j)``: every iteration then takes its Newton
+    step on the dynamics linearized along the current states (Gauss-Newton: the cost's Hessian,
+    no curvature of phi), the states are the nonlinear rollout of the inputs, and a backtracking
+    line search on the barrier merit keeps the steps descending (:func:`_line_search`).
     """
-    window = _Window(Q, R, xbar, Ad, Bd, c, P, p)
+    window = _Window(Q, R, xbar, Ad, Bd, c, P, p, drift)
     B, n = x0.shape[0], window.n
     u = np.zeros((n, B, window.m))
     x = window.rollout(x0, u)
@@ -296,7 +368,8 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
             iterations += 1
             v = {"u": u, "x": x[1:]}
             sigma = {name: box.hessian() for name, box in boxes.items()}
-            factor = window.factor(sigma.get("x", np.zeros((n, B, window.nx))),
+            linear = window if drift is None else window.linearized(x)
+            factor = linear.factor(sigma.get("x", np.zeros((n, B, window.nx))),
                                    sigma.get("u", np.zeros((n, B, window.m))))
             q, r = window.gradients(x, u)
 
@@ -306,7 +379,7 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
                     q_step[1:] += boxes["x"].linear(v["x"], target, *corr.get("x", no_correction))
                 if "u" in boxes:
                     r_step += boxes["u"].linear(v["u"], target, *corr.get("u", no_correction))
-                dx, du = window.solve(factor, q_step, r_step)
+                dx, du = linear.solve(factor, q_step, r_step)
                 dv = {"u": du, "x": dx[1:]}
                 directions = {name: box.directions(v[name], dv[name], target, *corr.get(name, no_correction))
                               for name, box in boxes.items()}
@@ -320,10 +393,15 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf):
             mu_affine = sum(box.complementarity_after(affine[name], alpha) for name, box in boxes.items()) / pairs
             centring = np.where(mu > 0, np.clip(mu_affine / np.where(mu > 0, mu, 1.0), 0.0, 1.0) ** 3, 0.0)
             corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()}  # Mehrotra's ds dz
-            dx, du, directions, alpha = newton(np.maximum(centring * mu, MU_FLOOR), corr)
+            target = np.maximum(centring * mu, MU_FLOOR)
+            dx, du, directions, alpha = newton(target, corr)
             alpha = np.where(done, 0.0, np.minimum(1.0, TAU * alpha))
             step = np.where(done, step, _window_max(np.abs(du)))
-            u, x = u + _per_window(alpha) * du, x + _per_window(alpha) * dx
+            if drift is None:
+                u, x = u + _per_window(alpha) * du, x + _per_window(alpha) * dx
+            else:
+                alpha, x = _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha)
+                u = u + _per_window(alpha) * du
             for name, box in boxes.items():
                 box.advance(directions[name], alpha)
     finite = np.isfinite(mu) & np.isfinite(primal) & np.isfinite(step) & np.isfinite(_window_sum(u))
@@ -345,8 +423,12 @@ def _block_windows(block):
     return out
 
 
-def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=False):
+def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=False, drift=None, step=None):
     """Online MPC of every episode of ``predictions`` with one batched solve per time step.
+
+    ``drift``: a :class:`Drift` with the gains ``[..., T, k]`` of every solve and step (the batch of
+    ``predictions``) for nonlinear predicted dynamics; ``step(t, x [B, n], u [B, m])``: the true
+    dynamics (default ``ltv_system.step`` of ``system``).
 
     ``terminal``: the terminal values ``(P [..., T, n, n], p [..., T, n])`` of every solve
     (``mpc.terminal_values``). As in ``mpc.receding_horizon``: the first input of a window's plan
@@ -360,6 +442,11 @@ def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=
     T, k, n, m = predictions.T, predictions.k, predictions.layout.n, predictions.layout.m
     lead = predictions.batch_shape
     B = int(np.prod(lead))
+    if step is None:
+        def step(t, x_t, u_t):
+            return ltv_system.step(system, t, x_t, u_t)
+    if drift is not None:
+        drift = Drift(np.broadcast_to(drift.g, lead + (T, k)), drift.phi, drift.jacobian)
     P_end = np.broadcast_to(terminal[0], lead + (T, n, n)).reshape(B, T, n, n)
     p_end = np.broadcast_to(terminal[1], lead + (T, n)).reshape(B, T, n)
     windows = ltv_system.window_lengths(T, k)
@@ -376,12 +463,13 @@ def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=
                     Ad, Bd, c = ltv_system.discretize(d["A"], d["B"], d["w"], system.variant)
                     live = np.all(np.isfinite(x[:, t]), axis=-1) & (np.abs(x[:, t]).max(axis=-1) < 1e6)
                     solution = solve_windows(d["Q"], d["R"], d["xbar"], Ad, Bd, c, P_end[:, t], p_end[:, t],
-                                             np.where(live[:, None], x[:, t], 0.0), u_max, x_max)
+                                             np.where(live[:, None], x[:, t], 0.0), u_max, x_max,
+                                             None if drift is None else drift.window(t, windows[t]))
                     solved = solution.status != FAILED
                     u[:, t] = np.where((live & solved)[:, None], solution.u[0], np.where(live[:, None], 0.0, np.nan))
                     inaccurate += live & (solution.status == INACCURATE)
                     failed += live & ~solved
-                    x[:, t + 1] = ltv_system.step(system, t, x[:, t], u[:, t])
+                    x[:, t + 1] = step(t, x[:, t], u[:, t])
                     bar.update(B)
     finally:
         if own_bar:

@@ -37,7 +37,7 @@ VARIANT = "published"  # "published" (the published figures), "paper-text" (the 
 # "bounded" (the published system, the growing weight of Q_t stopped at T = 200: ltv_system)
 BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
 # ltv-constrained: "dpp", "cvxpy" or "batched" (interior point, all episodes' windows at once: qp_batched);
-# nonlinear, pendulum: "ipopt" (CasADi); other systems: their BACKENDS
+# nonlinear, pendulum: "ipopt" (CasADi) or "batched" (Gauss-Newton interior point); other systems: their BACKENDS
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing

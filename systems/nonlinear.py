@@ -1,4 +1,5 @@
-"""SYSTEM = "nonlinear": the LTV data plus GAMMA (sin x_2, sin x_1) (``nonlinear_system``), with IPOPT.
+"""SYSTEM = "nonlinear": the LTV data plus GAMMA (sin x_2, sin x_1) (``nonlinear_system``), with IPOPT
+("ipopt") or the batched interior-point method ("batched", ``qp_batched``).
 
 The input bound U_MAX applies (inf: none); state bounds are not supported. The predicted GAMMA of
 every solve and step comes with the predicted linear data (:class:`NonlinearPredictions`).
@@ -14,7 +15,7 @@ import ltv_system
 import nonlinear_system
 import systems
 
-BACKENDS = ("ipopt",)
+BACKENDS = nonlinear_system.BACKENDS
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ def solve_opt(s, system):
 
 def run_online(s, system, predictions, progress):
     return nonlinear_system.run_nmpc(system, s["GAMMA"], predictions.linear, predictions.gamma_hat,
-                                     s["TERMINAL_COST"], s["U_MAX"], progress)
+                                     s["TERMINAL_COST"], s["U_MAX"], progress, backend=s["BACKEND"])
 
 
 def columns(s):

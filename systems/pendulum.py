@@ -1,4 +1,4 @@
-"""SYSTEM = "pendulum": the pendulum of time-varying length (``pendulum``), solved by IPOPT.
+"""SYSTEM = "pendulum": the pendulum of time-varying length (``pendulum``), solved by IPOPT or "batched".
 
 Two states, one input (the torque). The input bound U_MAX applies to the torque (inf: none);
 state bounds are not supported, and the model has the variant "published" only (its weights are
@@ -9,11 +9,12 @@ constant: "bounded" would be the same system). Its gravity coefficient varies wi
 import math
 
 import experiment
+import nonlinear_system
 import pendulum
 import systems.nonlinear
 from systems.nonlinear import NonlinearPredictions
 
-BACKENDS = ("ipopt",)
+BACKENDS = nonlinear_system.BACKENDS
 
 
 def check(s):
@@ -40,7 +41,7 @@ def solve_opt(s, system):
 
 def run_online(s, system, predictions, progress):
     return pendulum.run_nmpc(system, predictions.linear, predictions.gamma_hat, s["TERMINAL_COST"], s["U_MAX"],
-                             progress)
+                             progress, s["BACKEND"])
 
 
 def columns(s):

@@ -1,4 +1,4 @@
-"""The batched interior-point backend (qp_batched) against the CVXPY backends at tight tolerance."""
+"""The batched interior-point backend (qp_batched) against the CVXPY backends at tight tolerance and IPOPT."""
 
 import subprocess
 import sys
@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import experiment
 import ltv_system as ls
 import mpc
 import qp_batched
@@ -138,9 +139,29 @@ def test_the_grid_script_writes_the_dpp_columns(tmp_path):
     assert np.abs(batched["cost"] - dpp["cost"]).max() <= 1e-6 * dpp["cost"].abs().max()
 
 
-def test_a_system_it_cannot_solve_is_refused_in_one_line(tmp_path):
-    result = run("--system=nonlinear", "--backend=batched", "--horizons=3", f"--out_dir={tmp_path}", check=False)
-    assert result.returncode == 2
-    assert result.stderr.splitlines() == [result.stderr.strip()]
-    assert "BACKEND: 'batched' cannot solve SYSTEM 'nonlinear'" in result.stderr and "--backend=ipopt" in result.stderr
+@pytest.mark.parametrize("system, backend, needs", [
+    ("nonlinear", "dpp", "it needs --backend=ipopt or --backend=batched"),
+    ("ltv-constrained", "ipopt", "it needs --backend=dpp or --backend=cvxpy or --backend=batched"),
+])
+def test_a_backend_that_cannot_solve_the_system_is_refused_in_one_line(tmp_path, system, backend, needs):
+    result = run(f"--system={system}", f"--backend={backend}", "--horizons=3", f"--out_dir={tmp_path}", check=False)
+    assert result.returncode == 2 and result.stderr.splitlines() == [result.stderr.strip()]
+    assert f"BACKEND: {backend!r} cannot solve SYSTEM {system!r}" in result.stderr and needs in result.stderr
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("name", ["nonlinear", "pendulum"])
+def test_nonlinear_windows_equal_ipopt_on_the_default_grid_first_horizon(name):
+    """The settings of the default nonlinear and pendulum grids (|u| <= 0.5, GAMMA = 0.5) at k = 10."""
+    settings = {"SYSTEM": name, "GAMMA": 0.5, "U_MAX": 0.5, "X_MAX": np.inf, "NOISE_TYPES": ("disturbance", "full"),
+                "NOISE_STRENGTHS": (0.1, 1.0), "SEEDS": (200,), "SYSTEM_SEED": 100, "VARIANT": "published",
+                "TERMINAL_COST": "myopic"}
+    system = experiment.make_system(settings, 100)
+    predictions = experiment.noisy_predictions(settings, system, 10, settings["SEEDS"])
+    batched, ipopt = (experiment.run_online({**settings, "BACKEND": backend}, system, predictions, False)
+                      for backend in ("batched", "ipopt"))
+    assert np.abs(batched.u).max() > 0.5 - 1e-9  # the bound binds
+    assert np.abs(batched.u - ipopt.u).max() <= 1e-5
+    assert np.all(batched.failed_solves == 0) and np.all(batched.inaccurate_solves == 0)
+    m = mpc.evaluate(system, experiment.solve_opt(settings, system), batched)
+    assert np.all(m["regret"] >= -1e-6)
