@@ -18,10 +18,12 @@
    compares the two at tight tolerance). With BATCHED_GRID, the default constrained grid
    (``--system=ltv-constrained --backend=batched``) end to end for every WORKERS of
    BATCHED_GRID_WORKERS, beside the DPP time of that grid estimated from the DPP rates (the rate
-   of the nearest sampled horizon for the others).
+   of the nearest sampled horizon for the others; on one core).
 4. The nonlinear backend (CasADi + IPOPT, one program per horizon re-solved with warm starts):
    solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
-   the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS.
+   the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS. The batched backend
+   against IPOPT on both, as against DPP in 3 (same episodes, rates, ratio, input difference, and
+   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid).
 5. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
    steps, 14 checkpoints, 10 horizons), once.
 6. With THREAD_RUN, training steps per second of that network for every torch thread count of
@@ -69,8 +71,8 @@ CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
 CONSTRAINED_HORIZONS = (10, 50)  # horizons of the timed constrained episodes
 CONSTRAINED_U_MAX = 0.5  # input bound of the constrained, nonlinear and pendulum episodes
 BATCHED_SEEDS = (200,)  # noise seeds of the episodes solved by both the batched and the DPP backend
-BATCHED_GRID = True  # also time the default constrained grid with the batched backend end to end
-BATCHED_GRID_WORKERS = (1, 0)  # WORKERS of those grid runs (0: the default, one Dask worker per core)
+BATCHED_GRID = True  # also time the default constrained, nonlinear and pendulum grids with the batched backend
+BATCHED_GRID_WORKERS = (0,)  # WORKERS of those grid runs (0: the default, one Dask worker per core; 1: in process)
 NONLINEAR_GAMMA = 0.5  # strength of the nonlinearity of the timed nonlinear episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 THREAD_RUN = True  # also time network training for every thread count of THREAD_COUNTS (up to 2 minutes)
@@ -157,51 +159,59 @@ def long_episodes(T, n_seeds):
     return seconds, usage.ru_maxrss * 1024  # ru_maxrss is in KiB on Linux
 
 
-def batched_against_dpp(s, system):
-    """Rows of the batched backend against DPP on the same constrained episodes (section 3)."""
-    rows, dpp_rates = [], {}
+def batched_against(s, name):
+    """Rows of the batched backend against the current solver of SYSTEM ``name`` on the same episodes
+    (sections 3 and 4): its rates, their ratio and largest input difference at every horizon of
+    CONSTRAINED_HORIZONS; with BATCHED_GRID, the estimated grid time of the reference and the
+    batched grid end to end."""
+    reference = {"ltv-constrained": "dpp", "nonlinear": "ipopt", "pendulum": "ipopt"}[name]  # the current solver
+    settings = {"SYSTEM": name, "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"], "X_MAX": math.inf,
+                "NOISE_TYPES": grid.NOISE_TYPES, "NOISE_STRENGTHS": grid.NOISE_STRENGTHS, "SEEDS": s["BATCHED_SEEDS"],
+                "SYSTEM_SEED": grid.SYSTEM_SEED, "VARIANT": grid.VARIANT, "TERMINAL_COST": "myopic"}
+    system = experiment.make_system(settings, grid.EPISODE_LENGTH)
+    rows, reference_rates = [], {}
     n_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(s["BATCHED_SEEDS"])
     for k in s["CONSTRAINED_HORIZONS"]:
-        predictions = ltv_system.noisy_predictions(system, k, grid.NOISE_TYPES, grid.NOISE_STRENGTHS,
-                                                   s["BATCHED_SEEDS"])
+        predictions = experiment.noisy_predictions(settings, system, k, settings["SEEDS"])
         inputs, rates, counts = {}, {}, {}
-        for backend in ("batched", "dpp"):
+        for backend in ("batched", reference):
             t0 = time.perf_counter()
-            rollout = mpc.run_mpc(system, predictions, backend, u_max=s["CONSTRAINED_U_MAX"])
+            rollout = experiment.run_online({**settings, "BACKEND": backend}, system, predictions, False)
             rates[backend] = n_episodes * system.T / (time.perf_counter() - t0)
             inputs[backend] = rollout.u
             counts[backend] = int(rollout.failed_solves.sum()), int(rollout.inaccurate_solves.sum())
-            rows.append({"measurement": f"constrained {backend} solves per second, {n_episodes} episodes at once, "
-                                        f"k = {k}", "episodes": n_episodes, "value": rates[backend]})
-        dpp_rates[k] = rates["dpp"]
-        ratio = rates["batched"] / rates["dpp"]
-        difference = float(np.abs(inputs["batched"] - inputs["dpp"]).max())
-        rows += [{"measurement": f"speed-up (batched / dpp), k = {k}", "episodes": n_episodes, "value": ratio},
-                 {"measurement": f"constrained max |u_batched - u_dpp|, k = {k}", "episodes": n_episodes,
+            rows.append({"measurement": f"{name} {backend} solves per second, {n_episodes} episodes at once, k = {k}",
+                         "episodes": n_episodes, "value": rates[backend]})
+        reference_rates[k] = rates[reference]
+        ratio = rates["batched"] / rates[reference]
+        difference = float(np.abs(inputs["batched"] - inputs[reference]).max())
+        rows += [{"measurement": f"{name} speed-up (batched / {reference}), k = {k}", "episodes": n_episodes,
+                  "value": ratio},
+                 {"measurement": f"{name} max |u_batched - u_{reference}|, k = {k}", "episodes": n_episodes,
                   "value": difference}]
-        print(f"constrained, batched against dpp on {n_episodes} episodes, k = {k:3d}: {rates['batched']:.0f} "
-              f"against {rates['dpp']:.0f} solves/s, {ratio:.1f}x; max |du| = {difference:.1e}; failed/inaccurate "
-              f"solves batched {counts['batched']}, dpp {counts['dpp']}")
+        print(f"{name}, batched against {reference} on {n_episodes} episodes, k = {k:3d}: {rates['batched']:.0f} "
+              f"against {rates[reference]:.0f} solves/s, {ratio:.1f}x; max |du| = {difference:.1e}; failed/inaccurate "
+              f"solves batched {counts['batched']}, {reference} {counts[reference]}")
     if s["BATCHED_GRID"]:
-        sampled = sorted(dpp_rates)
-        nearest = [dpp_rates[min(sampled, key=lambda h: abs(h - k))] for k in grid.HORIZONS]
+        sampled = sorted(reference_rates)
+        nearest = [reference_rates[min(sampled, key=lambda h: abs(h - k))] for k in grid.HORIZONS]
         grid_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(grid.SEEDS)
-        dpp_grid = float(sum(grid_episodes * grid.EPISODE_LENGTH / rate for rate in nearest))
-        rows.append({"measurement": "constrained dpp grid, estimated from the dpp rates [s]",
-                     "episodes": grid_episodes * len(grid.HORIZONS), "value": dpp_grid})
-        print(f"constrained dpp grid: estimated at {dpp_grid:.0f} s on one core")
+        estimate = float(sum(grid_episodes * grid.EPISODE_LENGTH / rate for rate in nearest))
+        rows.append({"measurement": f"{name} {reference} grid, estimated from the {reference} rates, one core [s]",
+                     "episodes": grid_episodes * len(grid.HORIZONS), "value": estimate})
+        print(f"{name} {reference} grid: estimated at {estimate:.0f} s on one core")
         for workers in s["BATCHED_GRID_WORKERS"]:
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
-                grid.main(["--system=ltv-constrained", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
-                           f"--workers={workers}", f"--out_dir={tmp}"])
+                grid.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
+                           f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
                 seconds = time.perf_counter() - t0
-            rows += [{"measurement": f"constrained batched grid, WORKERS = {workers}, end to end [s]",
+            rows += [{"measurement": f"{name} batched grid, WORKERS = {workers}, end to end [s]",
                       "episodes": grid_episodes * len(grid.HORIZONS), "value": seconds},
-                     {"measurement": f"speed-up (estimated dpp grid / batched grid, WORKERS = {workers})",
-                      "value": dpp_grid / seconds}]
-            print(f"constrained batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
-                  f"{dpp_grid / seconds:.0f}x the estimated dpp grid")
+                     {"measurement": f"{name} speed-up (estimated {reference} grid / batched grid, WORKERS = {workers})",
+                      "value": estimate / seconds}]
+            print(f"{name} batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
+                  f"{estimate / seconds:.0f}x the estimated {reference} grid")
     return rows
 
 
@@ -268,7 +278,7 @@ def main(argv=None):
             print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
         difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
         rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "value": difference})
-    rows += batched_against_dpp(s, system)
+    rows += batched_against(s, "ltv-constrained")
     for name in ("nonlinear", "pendulum"):  # the settings of a grid script's --system=<name> --backend=ipopt
         settings = {"SYSTEM": name, "BACKEND": "ipopt", "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"],
                     "X_MAX": float("inf"), "NOISE_TYPES": ("full",), "NOISE_STRENGTHS": (s["CVXPY_NOISE_STRENGTH"],),
@@ -283,6 +293,8 @@ def main(argv=None):
             rows.append({"measurement": f"{name} ipopt solves per second, k = {k}", "value": rate})
             print(f"{name}, ipopt, k = {k:3d}: {rate:.0f} solves/s "
                   f"({int(rollout.failed_solves.sum())} failed, {int(rollout.inaccurate_solves.sum())} inaccurate)")
+    for name in ("nonlinear", "pendulum"):
+        rows += batched_against(s, name)
     if s["NN_RUN"]:
         import run_ltv_with_nn_predictions  # imports torch: only when asked
 

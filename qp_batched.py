@@ -434,8 +434,9 @@ def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=
     (``mpc.terminal_values``). As in ``mpc.receding_horizon``: the first input of a window's plan
     goes to the true dynamics; a failed solve applies u = 0 and is counted, an inaccurate one is
     applied and counted; once a state is not finite or beyond 1e6 (diverged) the episode's inputs
-    are NaN. (A start from the previous plan shifted by one step, with slacks at least
-    ``SLACK_FLOOR`` times the bound, took more iterations than the start from u = 0.)
+    are NaN. (A start from the previous plan shifted by one step, clipped to 0.9 of the bounds,
+    took more iterations than the start from u = 0, 18 against 13.5 on average at k = 30, and
+    some solves did not converge.)
     ``progress``: True for a progress bar over solves, or a tqdm bar to advance. Returns
     ``x [..., T+1, n]``, ``u [..., T, m]`` and the counts of inaccurate and failed solves ``[...]``.
     """
