@@ -23,7 +23,9 @@
    solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
    the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS. The batched backend
    against IPOPT on both, as against DPP in 3 (same episodes, rates, ratio, input difference, and
-   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid).
+   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid). IPOPT runs at
+   its tolerance 1e-10, whose inputs are off by up to 1.5e-5 from those at 1e-13 on the pendulum
+   at k = 50, where the batched backend's are within 3e-6.
 5. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
    steps, 14 checkpoints, 10 horizons), once.
 6. With THREAD_RUN, training steps per second of that network for every torch thread count of
@@ -208,8 +210,8 @@ def batched_against(s, name):
                 seconds = time.perf_counter() - t0
             rows += [{"measurement": f"{name} batched grid, WORKERS = {workers}, end to end [s]",
                       "episodes": grid_episodes * len(grid.HORIZONS), "value": seconds},
-                     {"measurement": f"{name} speed-up (estimated {reference} grid / batched grid, WORKERS = {workers})",
-                      "value": estimate / seconds}]
+                     {"measurement": f"{name} speed-up (estimated {reference} grid / batched grid, "
+                                     f"WORKERS = {workers})", "value": estimate / seconds}]
             print(f"{name} batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
                   f"{estimate / seconds:.0f}x the estimated {reference} grid")
     return rows

@@ -288,6 +288,17 @@ class _Window:
         return q, _mv(self.R, u)
 
 
+def _merit_slope(q, r, dx, du, boxes, directions, target):
+    """The derivative ``[B]`` of the barrier merit ``cost - target sum log s`` along a step: the cost's
+    gradient ``q, r`` against the step of the states ``dx`` (the linearized dynamics: exact at the
+    current plan) and inputs ``du``, and the barrier's against the slack steps."""
+    slope = _window_sum(q[1:] * dx[1:]) + _window_sum(r * du)
+    for name, box in boxes.items():
+        ds_up, ds_lo = directions[name][:2]
+        slope = slope - target * _window_sum(box.mask * (ds_up / box.s_up + ds_lo / box.s_lo))
+    return slope
+
+
 def _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha):
     """Backtracking on the barrier merit ``cost - target sum log s`` of nonlinear windows: ``alpha [B]``
     halved (at most ``LINE_SEARCH_HALVINGS`` times) where the merit of the rolled-out step falls by
@@ -302,10 +313,7 @@ def _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha):
             total = total + _window_sum(box.mask * logs)
         return total
 
-    slope = _window_sum(q[1:] * dx[1:]) + _window_sum(r * du)
-    for name, box in boxes.items():
-        ds_up, ds_lo = directions[name][:2]
-        slope = slope - target * _window_sum(box.mask * (ds_up / box.s_up + ds_lo / box.s_lo))
+    slope = _merit_slope(q, r, dx, du, boxes, directions, target)
     base = window.cost(x, u) - target * barrier(np.zeros_like(alpha))
     allowance = MERIT_ROUNDING * (1.0 + np.abs(base))
     for _ in range(LINE_SEARCH_HALVINGS):
@@ -334,8 +342,9 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
     ``drift``: a :class:`Drift` with gains ``[n, B]`` makes the dynamics nonlinear,
     ``x_{j+1} = Ad_j x_j + Bd_j u_j + c_j + g_j phi(x_j)``: every iteration then takes its Newton
     step on the dynamics linearized along the current states (Gauss-Newton: the cost's Hessian,
-    no curvature of phi), the states are the nonlinear rollout of the inputs, and a backtracking
-    line search on the barrier merit keeps the steps descending (:func:`_line_search`).
+    no curvature of phi) and without Mehrotra's second-order term, the states are the nonlinear
+    rollout of the inputs, and a backtracking line search on the barrier merit keeps the steps
+    descending (:func:`_line_search`).
     """
     window = _Window(Q, R, xbar, Ad, Bd, c, P, p, drift)
     B, n = x0.shape[0], window.n
@@ -392,7 +401,11 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
             alpha = np.minimum(1.0, alpha)
             mu_affine = sum(box.complementarity_after(affine[name], alpha) for name, box in boxes.items()) / pairs
             centring = np.where(mu > 0, np.clip(mu_affine / np.where(mu > 0, mu, 1.0), 0.0, 1.0) ** 3, 0.0)
-            corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()}  # Mehrotra's ds dz
+            # Mehrotra's second-order term ds dz; not for nonlinear windows, whose line search needs a
+            # descent direction of the merit: the centred step is one (a positive definite matrix times
+            # the merit's gradient), the corrected one need not be (taking it where it was one and the
+            # centred one elsewhere left 25 of 8000 solves at k = 50 unconverged after 60 iterations)
+            corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()} if drift is None else {}
             target = np.maximum(centring * mu, MU_FLOOR)
             dx, du, directions, alpha = newton(target, corr)
             alpha = np.where(done, 0.0, np.minimum(1.0, TAU * alpha))
@@ -426,19 +439,19 @@ def _block_windows(block):
 def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=False, drift=None, step=None):
     """Online MPC of every episode of ``predictions`` with one batched solve per time step.
 
-    ``drift``: a :class:`Drift` with the gains ``[..., T, k]`` of every solve and step (the batch of
-    ``predictions``) for nonlinear predicted dynamics; ``step(t, x [B, n], u [B, m])``: the true
-    dynamics (default ``ltv_system.step`` of ``system``).
-
     ``terminal``: the terminal values ``(P [..., T, n, n], p [..., T, n])`` of every solve
     (``mpc.terminal_values``). As in ``mpc.receding_horizon``: the first input of a window's plan
     goes to the true dynamics; a failed solve applies u = 0 and is counted, an inaccurate one is
     applied and counted; once a state is not finite or beyond 1e6 (diverged) the episode's inputs
-    are NaN. (A start from the previous plan shifted by one step, clipped to 0.9 of the bounds,
-    took more iterations than the start from u = 0, 18 against 13.5 on average at k = 30, and
-    some solves did not converge.)
-    ``progress``: True for a progress bar over solves, or a tqdm bar to advance. Returns
-    ``x [..., T+1, n]``, ``u [..., T, m]`` and the counts of inaccurate and failed solves ``[...]``.
+    are NaN. ``drift``: a :class:`Drift` with the gains ``[..., T, k]`` of every solve and step (the
+    batch of ``predictions``) for nonlinear predicted dynamics; ``step(t, x [B, n], u [B, m])``: the
+    true dynamics (default ``ltv_system.step`` of ``system``). ``progress``: True for a progress
+    bar over solves, or a tqdm bar to advance. Returns ``x [..., T+1, n]``, ``u [..., T, m]`` and
+    the counts of inaccurate and failed solves ``[...]``.
+
+    Every solve starts from u = 0: a start from the previous plan shifted by one step, clipped to
+    0.9 of the bounds, took more iterations (18 against 13.5 on average at k = 30), and some of its
+    solves did not converge.
     """
     T, k, n, m = predictions.T, predictions.k, predictions.layout.n, predictions.layout.m
     lead = predictions.batch_shape

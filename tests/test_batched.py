@@ -11,6 +11,7 @@ import pytest
 import experiment
 import ltv_system as ls
 import mpc
+import nonlinear_system
 import qp_batched
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,8 +152,11 @@ def test_a_backend_that_cannot_solve_the_system_is_refused_in_one_line(tmp_path,
 
 
 @pytest.mark.parametrize("name", ["nonlinear", "pendulum"])
-def test_nonlinear_windows_equal_ipopt_on_the_default_grid_first_horizon(name):
-    """The settings of the default nonlinear and pendulum grids (|u| <= 0.5, GAMMA = 0.5) at k = 10."""
+def test_nonlinear_windows_equal_ipopt_on_the_default_grid_first_horizon(monkeypatch, name):
+    """The settings of the default nonlinear and pendulum grids (|u| <= 0.5, GAMMA = 0.5) at k = 10,
+    IPOPT at tight tolerance (at its default 1e-10 its inputs are off by up to 1.5e-5 at k = 50)."""
+    monkeypatch.setitem(nonlinear_system.IPOPT_OPTIONS, "tol", 1e-13)
+    monkeypatch.setitem(nonlinear_system.IPOPT_OPTIONS, "acceptable_tol", 1e-11)
     settings = {"SYSTEM": name, "GAMMA": 0.5, "U_MAX": 0.5, "X_MAX": np.inf, "NOISE_TYPES": ("disturbance", "full"),
                 "NOISE_STRENGTHS": (0.1, 1.0), "SEEDS": (200,), "SYSTEM_SEED": 100, "VARIANT": "published",
                 "TERMINAL_COST": "myopic"}
