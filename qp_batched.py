@@ -57,6 +57,8 @@ MAX_ITERATIONS = 60  # interior-point iterations per solve
 TAU = 0.995  # fraction of the distance to the boundary a step may go
 LINE_SEARCH_HALVINGS = 20  # nonlinear windows: at most this many halvings of a step
 ARMIJO = 1e-4  # nonlinear windows: the fraction of the predicted decrease of the merit a step must achieve
+CENTRED_STEP = 1e-6  # nonlinear windows: a corrected step that does not descend and is larger than this is
+# replaced by the centred one
 MERIT_ROUNDING = 1e-13  # nonlinear windows: merit increases below this (relative) are rounding, not ascent
 SLACK_FLOOR = 1e-2  # initial slacks are at least this (times the bound, at most 1)
 OPTIMAL, INACCURATE, FAILED = 0, 1, 2  # solve statuses
@@ -342,9 +344,9 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
     ``drift``: a :class:`Drift` with gains ``[n, B]`` makes the dynamics nonlinear,
     ``x_{j+1} = Ad_j x_j + Bd_j u_j + c_j + g_j phi(x_j)``: every iteration then takes its Newton
     step on the dynamics linearized along the current states (Gauss-Newton: the cost's Hessian,
-    no curvature of phi) and without Mehrotra's second-order term, the states are the nonlinear
-    rollout of the inputs, and a backtracking line search on the barrier merit keeps the steps
-    descending (:func:`_line_search`).
+    no curvature of phi), the states are the nonlinear rollout of the inputs, and a backtracking
+    line search on the barrier merit keeps the steps descending (:func:`_line_search`); a window
+    whose corrected step is no descent direction takes the centred one.
     """
     window = _Window(Q, R, xbar, Ad, Bd, c, P, p, drift)
     B, n = x0.shape[0], window.n
@@ -401,13 +403,25 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
             alpha = np.minimum(1.0, alpha)
             mu_affine = sum(box.complementarity_after(affine[name], alpha) for name, box in boxes.items()) / pairs
             centring = np.where(mu > 0, np.clip(mu_affine / np.where(mu > 0, mu, 1.0), 0.0, 1.0) ** 3, 0.0)
-            # Mehrotra's second-order term ds dz; not for nonlinear windows, whose line search needs a
-            # descent direction of the merit: the centred step is one (a positive definite matrix times
-            # the merit's gradient), the corrected one need not be (taking it where it was one and the
-            # centred one elsewhere left 25 of 8000 solves at k = 50 unconverged after 60 iterations)
-            corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()} if drift is None else {}
+            corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()}  # Mehrotra's ds dz
             target = np.maximum(centring * mu, MU_FLOOR)
             dx, du, directions, alpha = newton(target, corr)
+            if drift is not None:
+                # The line search needs a descent direction of the merit. The centred step (without the
+                # second-order term) is one: a positive definite matrix times the merit's gradient; the
+                # corrected one need not be, and where it is not and the step is large the window takes
+                # the centred one (always taking it costs 20 iterations on average at k = 50 against 16;
+                # never taking it left windows stalled, every halving rejected).
+                ascent = _merit_slope(q, r, dx, du, boxes, directions, target) > -MERIT_ROUNDING * (
+                    1.0 + np.abs(window.cost(x, u)))
+                ascent &= _window_max(np.abs(du)) > CENTRED_STEP
+                if ascent.any():
+                    centred = newton(target, {})
+                    pick = _per_window(ascent)
+                    dx, du = np.where(pick, centred[0], dx), np.where(pick, centred[1], du)
+                    directions = {name: tuple(np.where(pick, a, b) for a, b in zip(centred[2][name], d))
+                                  for name, d in directions.items()}
+                    alpha = np.where(ascent, centred[3], alpha)
             alpha = np.where(done, 0.0, np.minimum(1.0, TAU * alpha))
             step = np.where(done, step, _window_max(np.abs(du)))
             if drift is None:
