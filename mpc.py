@@ -332,8 +332,8 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     in CVXPY, the reference), "dpp" (one CVXPY problem per horizon compiled once and re-solved,
     :class:`DppWindow`) or "batched" (the windows of all episodes at a time step solved together by
     an interior-point method on the Riccati sweep, ``qp_batched``). ``progress``: with the solver
-    backends, True shows a progress bar over
-    solves; a tqdm bar passed here is advanced instead (one bar for a whole sweep).
+    backends, True shows a progress bar over solves; a tqdm bar passed here is advanced instead (one
+    bar for a whole sweep).
     ``terminal_cost``: see :func:`terminal_values` (the published controller is "myopic").
     ``u_max``, ``x_max``: entrywise bounds on the inputs and predicted states of every window.
     """

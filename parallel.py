@@ -6,8 +6,9 @@ Every run script that sweeps declares two settings that choose where its chunks 
 - ``WORKERS = N > 1``: on a local cluster of N worker processes (one thread each), started for the
   run and closed after it; never more processes than there are chunks to compute.
 - ``WORKERS = 0`` (auto): N = the cores this process may use for a sweep whose backend solves one
-  program per window (``slow``: cvxpy, dpp, ipopt, any backend but riccati); 1 for the batched
-  Riccati backend, whose chunks take milliseconds (starting processes would cost more than it saves).
+  program per window or a time step at a time (``slow``: cvxpy, dpp, ipopt, batched, any backend but
+  riccati); 1 for the Riccati backend, whose chunks take milliseconds (starting processes would
+  cost more than it saves).
 - ``SCHEDULER = "tcp://host:port"``: on the workers of a running Dask scheduler (``dask scheduler``
   and ``dask worker``, or dask-jobqueue on Slurm). WORKERS must then be 0: the size of a running
   cluster is that of the workers it was given. The workers need this repository on their

@@ -45,7 +45,8 @@ TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": se
 OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the (T, ratio) chunks: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one
-# per core for the cvxpy, dpp and ipopt backends, 1 for riccati); the files are the same bytes (see parallel.py)
+# per core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes
+# (see parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the chunks, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 

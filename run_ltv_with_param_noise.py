@@ -42,7 +42,7 @@ TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": se
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the horizons: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per
-# core for the cvxpy, dpp and ipopt backends, 1 for riccati); the files are the same bytes (see parallel.py)
+# core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes (see parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the horizons, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
