@@ -10,9 +10,22 @@
 3. The constrained system (|u| <= CONSTRAINED_U_MAX): solves per second of the DPP-compiled
    backend against the same problem built anew at every solve (the published code's approach),
    one episode each at every horizon of CONSTRAINED_HORIZONS, and their largest input difference.
+   The batched backend (``qp_batched``: the windows of all episodes at a time step solved at once)
+   against DPP on the same episodes: every noise setting and strength of the grid with the noise
+   seeds BATCHED_SEEDS, at every horizon of CONSTRAINED_HORIZONS; solves per second of each, their
+   ratio and largest input difference (DPP at Clarabel's default tolerance, which is off by up to
+   ~1e-4 in the inputs of windows whose predicted R is clipped to 1e-6; tests/test_batched.py
+   compares the two at tight tolerance). With BATCHED_GRID, the default constrained grid
+   (``--system=ltv-constrained --backend=batched``) end to end for every WORKERS of
+   BATCHED_GRID_WORKERS, beside the DPP time of that grid estimated from the DPP rates (the rate
+   of the nearest sampled horizon for the others; on one core).
 4. The nonlinear backend (CasADi + IPOPT, one program per horizon re-solved with warm starts):
    solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
-   the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS.
+   the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS. The batched backend
+   against IPOPT on both, as against DPP in 3 (same episodes, rates, ratio, input difference, and
+   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid). IPOPT runs at
+   its tolerance 1e-10, whose inputs are off by up to 1.5e-5 from those at 1e-13 on the pendulum
+   at k = 50, where the batched backend's are within 3e-6.
 5. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
    steps, 14 checkpoints, 10 horizons), once.
 6. With THREAD_RUN, training steps per second of that network for every torch thread count of
@@ -65,6 +78,9 @@ CVXPY_HORIZONS = grid.HORIZONS  # horizons at which one CVXPY episode is timed
 CVXPY_NOISE_STRENGTH = 0.1  # eps of the sampled CVXPY episodes
 CONSTRAINED_HORIZONS = (10, 50)  # horizons of the timed constrained episodes
 CONSTRAINED_U_MAX = 0.5  # input bound of the constrained, nonlinear and pendulum episodes
+BATCHED_SEEDS = (200,)  # noise seeds of the episodes solved by both the batched and the DPP backend
+BATCHED_GRID = True  # also time the default constrained, nonlinear and pendulum grids with the batched backend
+BATCHED_GRID_WORKERS = (0,)  # WORKERS of those grid runs (0: the default, one Dask worker per core; 1: in process)
 NONLINEAR_GAMMA = 0.5  # strength of the nonlinearity of the timed nonlinear episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 THREAD_RUN = True  # also time network training for every thread count of THREAD_COUNTS (up to 2 minutes)
@@ -87,6 +103,8 @@ def validate(s):
     experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
     experiment.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
     experiment.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
+    experiment.check_numbers("BATCHED_SEEDS", s["BATCHED_SEEDS"], 0, integer=True)
+    experiment.check_numbers("BATCHED_GRID_WORKERS", s["BATCHED_GRID_WORKERS"], 0, integer=True)
     experiment.check_numbers("NONLINEAR_GAMMA", s["NONLINEAR_GAMMA"], -math.inf)
     experiment.check_numbers("THREAD_COUNTS", s["THREAD_COUNTS"], 0, integer=True)
     experiment.check_numbers("THREAD_STEPS", s["THREAD_STEPS"], 1, 10**6, integer=True)
@@ -149,6 +167,62 @@ def long_episodes(T, n_seeds):
     if status != 0:
         raise RuntimeError(f"the long-episode run failed (wait status {status})")
     return seconds, usage.ru_maxrss * 1024  # ru_maxrss is in KiB on Linux
+
+
+def batched_against(s, name):
+    """Rows of the batched backend against the current solver of SYSTEM ``name`` on the same episodes
+    (sections 3 and 4): its rates, their ratio and largest input difference at every horizon of
+    CONSTRAINED_HORIZONS; with BATCHED_GRID, the estimated grid time of the reference and the
+    batched grid end to end."""
+    reference = {"ltv-constrained": "dpp", "nonlinear": "ipopt", "pendulum": "ipopt"}[name]  # the current solver
+    settings = {"SYSTEM": name, "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"], "X_MAX": math.inf,
+                "NOISE_TYPES": grid.NOISE_TYPES, "NOISE_STRENGTHS": grid.NOISE_STRENGTHS, "SEEDS": s["BATCHED_SEEDS"],
+                "SYSTEM_SEED": grid.SYSTEM_SEED, "VARIANT": grid.VARIANT, "TERMINAL_COST": "myopic"}
+    system = experiment.make_system(settings, grid.EPISODE_LENGTH)
+    rows, reference_rates = [], {}
+    n_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(s["BATCHED_SEEDS"])
+    for k in s["CONSTRAINED_HORIZONS"]:
+        predictions = experiment.noisy_predictions(settings, system, k, settings["SEEDS"])
+        inputs, rates, counts = {}, {}, {}
+        for backend in ("batched", reference):
+            t0 = time.perf_counter()
+            rollout = experiment.run_online({**settings, "BACKEND": backend}, system, predictions, False)
+            rates[backend] = n_episodes * system.T / (time.perf_counter() - t0)
+            inputs[backend] = rollout.u
+            counts[backend] = int(rollout.failed_solves.sum()), int(rollout.inaccurate_solves.sum())
+            rows.append({"measurement": f"{name} {backend} solves per second, {n_episodes} episodes at once, k = {k}",
+                         "episodes": n_episodes, "value": rates[backend]})
+        reference_rates[k] = rates[reference]
+        ratio = rates["batched"] / rates[reference]
+        difference = float(np.abs(inputs["batched"] - inputs[reference]).max())
+        rows += [{"measurement": f"{name} speed-up (batched / {reference}), k = {k}", "episodes": n_episodes,
+                  "value": ratio},
+                 {"measurement": f"{name} max |u_batched - u_{reference}|, k = {k}", "episodes": n_episodes,
+                  "value": difference}]
+        print(f"{name}, batched against {reference} on {n_episodes} episodes, k = {k:3d}: {rates['batched']:.0f} "
+              f"against {rates[reference]:.0f} solves/s, {ratio:.1f}x; max |du| = {difference:.1e}; failed/inaccurate "
+              f"solves batched {counts['batched']}, {reference} {counts[reference]}")
+    if s["BATCHED_GRID"]:
+        sampled = sorted(reference_rates)
+        nearest = [reference_rates[min(sampled, key=lambda h: abs(h - k))] for k in grid.HORIZONS]
+        grid_episodes = len(grid.NOISE_TYPES) * len(grid.NOISE_STRENGTHS) * len(grid.SEEDS)
+        estimate = float(sum(grid_episodes * grid.EPISODE_LENGTH / rate for rate in nearest))
+        rows.append({"measurement": f"{name} {reference} grid, estimated from the {reference} rates, one core [s]",
+                     "episodes": grid_episodes * len(grid.HORIZONS), "value": estimate})
+        print(f"{name} {reference} grid: estimated at {estimate:.0f} s on one core")
+        for workers in s["BATCHED_GRID_WORKERS"]:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                grid.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
+                           f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
+                seconds = time.perf_counter() - t0
+            rows += [{"measurement": f"{name} batched grid, WORKERS = {workers}, end to end [s]",
+                      "episodes": grid_episodes * len(grid.HORIZONS), "value": seconds},
+                     {"measurement": f"{name} speed-up (estimated {reference} grid / batched grid, "
+                                     f"WORKERS = {workers})", "value": estimate / seconds}]
+            print(f"{name} batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
+                  f"{estimate / seconds:.0f}x the estimated {reference} grid")
+    return rows
 
 
 def parallel_sweep(s):
@@ -254,6 +328,7 @@ def main(argv=None):
             print(f"constrained, {backend:5s}, k = {k:3d}: {rate:.0f} solves/s")
         difference = float(np.abs(inputs["dpp"] - inputs["cvxpy"]).max())
         rows.append({"measurement": f"constrained max |u_dpp - u_cvxpy|, k = {k}", "value": difference})
+    rows += batched_against(s, "ltv-constrained")
     for name in ("nonlinear", "pendulum"):  # the settings of a grid script's --system=<name> --backend=ipopt
         settings = {"SYSTEM": name, "BACKEND": "ipopt", "GAMMA": s["NONLINEAR_GAMMA"], "U_MAX": s["CONSTRAINED_U_MAX"],
                     "X_MAX": float("inf"), "NOISE_TYPES": ("full",), "NOISE_STRENGTHS": (s["CVXPY_NOISE_STRENGTH"],),
@@ -268,6 +343,8 @@ def main(argv=None):
             rows.append({"measurement": f"{name} ipopt solves per second, k = {k}", "value": rate})
             print(f"{name}, ipopt, k = {k:3d}: {rate:.0f} solves/s "
                   f"({int(rollout.failed_solves.sum())} failed, {int(rollout.inaccurate_solves.sum())} inaccurate)")
+    for name in ("nonlinear", "pendulum"):
+        rows += batched_against(s, name)
     if s["NN_RUN"]:
         import run_ltv_with_nn_predictions  # imports torch: only when asked
 

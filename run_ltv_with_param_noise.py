@@ -37,12 +37,13 @@ GAMMA = 0.5  # nonlinear: strength of gamma * (sin x_2, sin x_1) in the dynamics
 VARIANT = "published"  # "published" (the published figures), "paper-text" (the paper's equations) or
 # "bounded" (the published system, the growing weight of Q_t stopped at T = 200: ltv_system)
 BACKEND = "riccati"  # ltv: "riccati" (exact, batched), "cvxpy" (reference), "dpp" (compiled CVXPY);
-# ltv-constrained: "dpp" or "cvxpy"; nonlinear, pendulum: "ipopt" (CasADi); other systems: their BACKENDS
+# ltv-constrained: "dpp", "cvxpy" or "batched" (interior point, all episodes' windows at once: qp_batched);
+# nonlinear, pendulum: "ipopt" (CasADi) or "batched" (Gauss-Newton interior point); other systems: their BACKENDS
 TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": see mpc.terminal_values
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the horizons: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per
-# core for the cvxpy, dpp and ipopt backends, 1 for riccati); the files are the same bytes (see parallel.py)
+# core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes (see parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the horizons, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
