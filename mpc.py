@@ -146,7 +146,7 @@ def mat_stack(entries):
     return M
 
 
-def _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c):
+def _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c, out=None, gains=True):
     """:func:`riccati_step` on the entries of 2x2 matrices (n = m = 2)."""
     P, Q, R, Ad, Bd = (mat_entries(M) for M in (P, Q, R, Ad, Bd))
     p, xbar, c = ((v[..., 0], v[..., 1]) for v in (p, xbar, c))
@@ -160,7 +160,13 @@ def _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c):
     off_diagonal = 0.5 * (P_new[1] + P_new[2])  # keep P symmetric against round-off
     P_new = (P_new[0], off_diagonal, off_diagonal, P_new[3])
     p_new = vec_sub(mat_vec(mat_t(Acl), g), mat_vec(Q, xbar))
-    return mat_stack(K), _vec_stack(kff), mat_stack(P_new), _vec_stack(p_new)
+    if out is None:
+        out = entry_major(np.shape(P_new[0]) + (2, 2)), np.moveaxis(np.empty((2,) + np.shape(p_new[0])), 0, -1)
+    out[0][..., 0, 0], out[0][..., 0, 1], out[0][..., 1, 0], out[0][..., 1, 1] = P_new
+    out[1][..., 0], out[1][..., 1] = p_new
+    if not gains:
+        return None, None, out[0], out[1]
+    return mat_stack(K), _vec_stack(kff), out[0], out[1]
 
 
 def _vec_stack(entries):
@@ -177,15 +183,17 @@ def _mv(M, v):
     return (M @ v[..., None])[..., 0]
 
 
-def riccati_step(P, p, Q, R, xbar, Ad, Bd, c):
+def riccati_step(P, p, Q, R, xbar, Ad, Bd, c, out=None, gains=True):
     """One backward step of the affine Riccati recursion (module docstring), batched over leading axes.
 
     ``P [..., n, n], p [..., n]`` describe the value function of step j + 1; ``Q [..., n, n]``,
     ``R [..., m, m]``, ``xbar [..., n]``, ``Ad [..., n, n]``, ``Bd [..., n, m]``, ``c [..., n]`` the
-    stage. Returns ``K [..., m, n], kff [..., m], P_j, p_j``.
+    stage. Returns ``K [..., m, n], kff [..., m], P_j, p_j``; ``P_j, p_j`` are written into the
+    arrays ``out`` if given (which may be ``P`` and ``p`` themselves), and with ``gains`` False the
+    2x2 path returns None for ``K, kff`` (a sweep needs them at its first step only).
     """
     if ENTRY_PATH_2X2 and Bd.shape[-2:] == (2, 2):
-        return _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c)
+        return _riccati_step_2x2(P, p, Q, R, xbar, Ad, Bd, c, out, gains)
     BtP = _t(Bd) @ P
     H = R + BtP @ Bd
     g = _mv(P, c) + p
@@ -194,7 +202,11 @@ def riccati_step(P, p, Q, R, xbar, Ad, Bd, c):
     Acl = Ad - Bd @ K
     P_new = Q + _t(Ad) @ P @ Acl
     P_new = 0.5 * (P_new + _t(P_new))  # keep P symmetric against round-off
-    return K, kff, P_new, _mv(_t(Acl), g) - _mv(Q, xbar)
+    p_new = _mv(_t(Acl), g) - _mv(Q, xbar)
+    if out is not None:
+        out[0][...], out[1][...] = P_new, p_new
+        P_new, p_new = out
+    return K, kff, P_new, p_new
 
 
 def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
@@ -232,8 +244,8 @@ def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
             P[..., starting, :, :], p[..., starting, :] = P_end[..., starting, :, :], p_end[..., starting, :]
             d = block.offset(j)
             Ad, Bd, c = discretize(d["A"], d["B"], d["w"], variant)
-            K_j, kff_j, P[..., :active, :, :], p[..., :active, :] = riccati_step(
-                P[..., :active, :, :], p[..., :active, :], d["Q"], d["R"], d["xbar"], Ad, Bd, c)
+            K_j, kff_j, _, _ = riccati_step(P[..., :active, :, :], p[..., :active, :], d["Q"], d["R"], d["xbar"], Ad,
+                                            Bd, c, out=(P[..., :active, :, :], p[..., :active, :]), gains=j == 0)
         K[..., block.t0: block.t1, :, :], kff[..., block.t0: block.t1, :] = K_j, kff_j
     return K, kff
 
