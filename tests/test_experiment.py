@@ -111,3 +111,6 @@ def test_the_command_of_a_system_folder_is_the_makefiles():
                        "--out_dir=data/param_noise_pendulum` or `make systems")
     other = experiment.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
     assert other.startswith("run_ltv_dynamic_regret_curve_analysis.py --system=<its system>")
+    variables = experiment.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
+    assert variables == ("run_adaptive_horizon.py <the settings of the Makefile's adaptive target> "
+                         "--out_dir=data/adaptive_horizon_ltv` or `make adaptive")
