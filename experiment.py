@@ -564,9 +564,10 @@ def makefile_command(script, folder, target):
     for line in makefile.read_text().splitlines() if makefile.is_file() else ():
         words = line.split()
         if script in words and f"--out_dir={folder}" in words:
-            if "$(" in line:  # settings in Makefile variables: name the target's settings instead
+            command = words[words.index(script):]
+            if any("$(" in word for word in command):  # settings in Makefile variables: name the target's
                 return f"{script} <the settings of the Makefile's {target} target> --out_dir={folder}` or `make {target}"
-            return f"{' '.join(words[words.index(script):])}` or `make {target}"
+            return f"{' '.join(command)}` or `make {target}"
     return f"{script} --system=<its system> --backend=<its backend> --out_dir={folder}` or `make {target}"
 
 
