@@ -74,28 +74,35 @@ class ScaledDraws:
         return self.source.solves(t0, t1) * self.factor[t0:t1, :, None]
 
 
-class Decaying:
-    """Errors of size ``eps (1 + t)^-beta`` for the prediction made at step t (module docstring)."""
+class ScaledIid:
+    """A model whose errors are the "iid" ones times ``factor(T, k, parameter)`` (``[T, 1]`` or ``[T, k]``)."""
 
     NOISE_TYPES = ltv_system.NOISE_TYPES
+
+    @classmethod
+    def draws(cls, system, k, noise_types, seeds, draw_entries, parameter=None):
+        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
+        return ScaledDraws(source, cls.factor(system.T, k, parameter))
+
+
+class Decaying(ScaledIid):
+    """Errors of size ``eps (1 + t)^-beta`` for the prediction made at step t (module docstring)."""
+
     PARAMETER = "beta"
 
     @staticmethod
-    def draws(system, k, noise_types, seeds, draw_entries, parameter):
-        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
-        return ScaledDraws(source, ((1.0 + np.arange(system.T)) ** -parameter)[:, None])
+    def factor(T, k, parameter):
+        return ((1.0 + np.arange(T)) ** -parameter)[:, None]
 
 
-class Growing:
+class Growing(ScaledIid):
     """Errors of size ``eps (1 + j)^p`` at lookahead j (module docstring)."""
 
-    NOISE_TYPES = ltv_system.NOISE_TYPES
     PARAMETER = "p"
 
     @staticmethod
-    def draws(system, k, noise_types, seeds, draw_entries, parameter):
-        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
-        return ScaledDraws(source, np.broadcast_to((1.0 + np.arange(k)) ** parameter, (system.T, k)))
+    def factor(T, k, parameter):
+        return np.broadcast_to((1.0 + np.arange(k)) ** parameter, (T, k))
 
     @staticmethod
     def error_covariance(k, n, parameter):
@@ -106,16 +113,14 @@ class Growing:
 REGIME_FACTOR = 0.01  # "regime": the level of the errors after the first quarter of the episode, relative
 
 
-class Regime:
+class Regime(ScaledIid):
     """Errors of level eps for the solves of the first quarter of the episode, eps / 100 after (module docstring)."""
 
-    NOISE_TYPES = ltv_system.NOISE_TYPES
     PARAMETER = None
 
     @staticmethod
-    def draws(system, k, noise_types, seeds, draw_entries, parameter=None):
-        source = Iid.draws(system, k, noise_types, seeds, draw_entries)
-        return ScaledDraws(source, np.where(np.arange(system.T) < system.T // 4, 1.0, REGIME_FACTOR)[:, None])
+    def factor(T, k, parameter):
+        return np.where(np.arange(T) < T // 4, 1.0, REGIME_FACTOR)[:, None]
 
 
 @dataclass(frozen=True)

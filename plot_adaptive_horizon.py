@@ -147,10 +147,7 @@ def plot_paper_system(tables, figure_dir):
                 stats = plotting.seed_stats(rows, "noise_strength", "regret")
                 plotting.log_curve(ax, stats.index, stats["mean"], label=f"{name}, {model} errors", color=colour,
                                    linestyle=linestyle)
-        ax.set_xscale("log")
-        ax.set_xlabel("noise strength eps")
-        ax.set_title(f"{setting} errors")
-        ax.grid(True, which="both", alpha=0.3)
+        plotting.setting_panel(ax, setting)
     axes[0, 0].set_ylabel("regret, mean over seeds (diverged left out)")
     axes[0, -1].legend(fontsize=7)
     fig.suptitle("The paper's system: the best fixed horizon in hindsight (per seed) against the rule 'averaged'")

@@ -49,6 +49,14 @@ def save(fig, figure_dir, name):
     print(f"wrote {figure_dir / name}.png and .pdf")
 
 
+def setting_panel(ax, setting):
+    """Finish a panel of one noise setting drawn against eps: log x-axis, its label, title and grid."""
+    ax.set_xscale("log")
+    ax.set_xlabel("noise strength eps")
+    ax.set_title(f"{setting} errors")
+    ax.grid(True, which="both", alpha=0.3)
+
+
 def annotated_heatmap(ax, values, n_diverged, n_total, row_labels, col_labels, cmap="viridis"):
     """A log-colour heatmap of ``values [rows, cols]``, every cell annotated.
 
