@@ -292,19 +292,28 @@ def terminal_values(predictions, variant, terminal_cost="myopic", opt=None):
     return P, -(P @ d["xbarf"][..., None])[..., 0]
 
 
-def solve_opt(system, u_max=np.inf, x_max=np.inf):
+OPT_SOLVERS = ("cvxpy", "batched")  # solve_opt with bounds: CVXPY (Clarabel) or qp_batched's interior point
+
+
+def solve_opt(system, u_max=np.inf, x_max=np.inf, solver="cvxpy"):
     """OPT: the full-horizon problem with the true data, rolled out on the true dynamics.
 
     Unconstrained: the Riccati recursion, whose gains give the clairvoyant input from any state.
-    With finite bounds ``|u| <= u_max`` or ``|x| <= x_max``: one CVXPY solve of the whole episode
-    (its gains are then None, and the paper's per-step error is not defined); if that problem has
-    no solution, the returned OPT has NaN trajectory and cost and says why in ``status``.
+    With finite bounds ``|u| <= u_max`` or ``|x| <= x_max``: one solve of the whole episode by
+    ``solver`` (:data:`OPT_SOLVERS`; its gains are then None, and the paper's per-step error is
+    not defined); if that problem has no solution, the returned OPT has NaN trajectory and cost
+    and says why in ``status``.
     """
     T = system.T
     if np.isfinite(u_max) or np.isfinite(x_max):
-        layout = system.layout
-        x, u, status = cvxpy_window(layout.fields(ltv_system.step_data(system)), np.zeros(layout.n), system.variant,
-                                    u_max=u_max, x_max=x_max)
+        if solver not in OPT_SOLVERS:
+            raise ValueError(f"solver must be one of {OPT_SOLVERS}, got {solver!r}")
+        if solver == "batched":
+            x, u, status = qp_batched.solve_episode(system, u_max, x_max)
+        else:
+            layout = system.layout
+            x, u, status = cvxpy_window(layout.fields(ltv_system.step_data(system)), np.zeros(layout.n),
+                                        system.variant, u_max=u_max, x_max=x_max)
         if np.all(np.isfinite(u)):
             x, u = _rollout_inputs(system, u)
         cost = float(ltv_system.trajectory_cost(system, x, u))  # NaN when the problem has no solution

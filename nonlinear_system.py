@@ -47,45 +47,41 @@ def _check_nonlinearity(nonlinearity):
         raise ValueError(f"nonlinearity must be one of {NONLINEARITIES}, got {nonlinearity!r}")
 
 
-def phi(x, nonlinearity="coupled"):
-    """The nonlinearity of states ``[..., n]``: ``(sin x_n, ..., sin x_1)`` or ``(0, ..., 0, sin x_1)``."""
+def sine_form(n, nonlinearity="coupled"):
+    """``(source [n] int, mask [n])`` with ``phi(x)_i = mask_i sin(x_{source_i})``: both nonlinearities
+    are entrywise sines of reordered states (what ``qp_batched``'s compiled rollouts take)."""
     _check_nonlinearity(nonlinearity)
     if nonlinearity == "pendulum":
-        return np.concatenate([np.zeros_like(x[..., 1:]), np.sin(x[..., :1])], axis=-1)
-    return np.sin(x[..., ::-1])
+        return np.zeros(n, dtype=np.int64), np.eye(n)[n - 1]
+    return np.arange(n - 1, -1, -1, dtype=np.int64), np.ones(n)
+
+
+def phi(x, nonlinearity="coupled"):
+    """The nonlinearity of states ``[..., n]``: ``(sin x_n, ..., sin x_1)`` or ``(0, ..., 0, sin x_1)``."""
+    source, mask = sine_form(x.shape[-1], nonlinearity)
+    return mask * np.sin(x[..., source])
 
 
 def phi_jacobian(x, nonlinearity="coupled"):
     """``d phi / dx`` at the states ``x [..., n]``, ``[..., n, n]``."""
-    _check_nonlinearity(nonlinearity)
     n = x.shape[-1]
+    source, mask = sine_form(n, nonlinearity)
     J = np.zeros(x.shape + (n,))
-    if nonlinearity == "pendulum":
-        J[..., n - 1, 0] = np.cos(x[..., 0])
-    else:
-        rows = np.arange(n)
-        J[..., rows, rows[::-1]] = np.cos(x[..., ::-1])
+    J[..., np.arange(n), source] = mask * np.cos(x[..., source])
     return J
 
 
 def jacobian(n, nonlinearity="coupled"):
     """``d phi / dx`` at x = 0, ``[n, n]``."""
-    _check_nonlinearity(nonlinearity)
-    if nonlinearity == "pendulum":
-        J = np.zeros((n, n))
-        J[n - 1, 0] = 1.0
-        return J
-    return np.eye(n)[::-1]
+    return phi_jacobian(np.zeros(n), nonlinearity)
 
 
 def _casadi_phi(x, nonlinearity):
     """``phi`` of one CasADi state column."""
     import casadi as ca
 
-    n = x.shape[0]
-    if nonlinearity == "pendulum":
-        return ca.vertcat(*([0] * (n - 1)), ca.sin(x[0]))
-    return ca.vertcat(*[ca.sin(x[n - 1 - i]) for i in range(n)])
+    source, mask = sine_form(x.shape[0], nonlinearity)
+    return ca.vertcat(*[mask[i] * ca.sin(x[int(source[i])]) if mask[i] else 0 for i in range(x.shape[0])])
 
 
 def _gain(variant):
@@ -216,8 +212,8 @@ class NlpWindow:
 def solve_opt(system, gamma, u_max=np.inf, nonlinearity="coupled"):
     """OPT of the nonlinear system: the full-horizon program with the true data, started from the
     optimum of the system linearized at x = 0 (the Riccati solution, or the constrained one with
-    ``u_max``)."""
-    linear = mpc.solve_opt(linearized(system, gamma, nonlinearity), u_max=u_max)
+    ``u_max``, by ``qp_batched``: a start, so the faster solver; IPOPT's optimum is the same)."""
+    linear = mpc.solve_opt(linearized(system, gamma, nonlinearity), u_max=u_max, solver="batched")
     n, m = system.layout.n, system.layout.m
     window = NlpWindow(system.T, system.variant, u_max, nonlinearity, n, m)
     end = (system.Q[-1], -system.Q[-1] @ system.xbar[-1])
@@ -254,7 +250,8 @@ def run_nmpc(system, gamma, predictions, gamma_hat, terminal_cost="myopic", u_ma
     terminal = mpc.terminal_values(predictions, system.variant, terminal_cost)
     if backend == "batched":
         drift = qp_batched.Drift(_gain(system.variant) * gamma_hat.reshape(batch + (T, k)),
-                                 lambda x: phi(x, nonlinearity), lambda x: phi_jacobian(x, nonlinearity))
+                                 lambda x: phi(x, nonlinearity), lambda x: phi_jacobian(x, nonlinearity),
+                                 sine_form(nx, nonlinearity))
         x, u, inaccurate, failed = qp_batched.rollout(
             system, predictions, terminal, u_max, np.inf, progress, drift,
             lambda t, x_t, u_t: step(system, gamma, t, x_t, u_t, nonlinearity))

@@ -48,6 +48,7 @@ import numpy as np
 from tqdm import tqdm
 
 import ltv_system
+import qp_kernels
 
 TOLERANCE = 1e-10  # optimal: mean complementarity and slack residuals below this
 STEP_TOLERANCE = 1e-9  # optimal: the last Newton step of the inputs below this
@@ -82,20 +83,6 @@ def _t(M):
 def _mv(M, v):
     """Products ``M [..., r, c] @ v [..., c]`` (einsum: several times faster than matmul for tiny matrices)."""
     return np.einsum("...ij,...j->...i", M, v)
-
-
-def _inverse(H):
-    """Inverses of ``H [..., m, m]``; closed form for m <= 2 (numpy's batched inverse is slow for tiny matrices)."""
-    m = H.shape[-1]
-    if m == 1:
-        return 1.0 / H
-    if m == 2:
-        a, b, c, d = H[..., 0, 0], H[..., 0, 1], H[..., 1, 0], H[..., 1, 1]
-        det = a * d - b * c
-        out = np.empty_like(H)
-        out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
-        return out
-    return np.linalg.inv(H)
 
 
 def _diag(v):
@@ -191,40 +178,53 @@ class _Box:
 
 @dataclass(frozen=True)
 class Drift:
-    """The smooth term ``g phi(x)`` of nonlinear dynamics ``x+ = Ad x + Bd u + c + g phi(x)``."""
+    """The smooth term ``g phi(x)`` of nonlinear dynamics ``x+ = Ad x + Bd u + c + g phi(x)``.
+
+    ``sine``: ``(source [nx] int, mask [nx])`` when ``phi(x)_i = mask_i sin(x_{source_i})`` (both
+    nonlinearities of ``nonlinear_system``): the rollouts are then compiled (``qp_kernels``); any
+    other smooth ``phi`` is rolled out by numpy, a step at a time over the batch.
+    """
 
     g: np.ndarray  # gains, [n, B] in a window (solve_windows), [..., T, k] for every solve (rollout)
     phi: object  # phi(x [..., nx]) -> [..., nx]
     jacobian: object  # its Jacobian, x [..., nx] -> [..., nx, nx]
+    sine: tuple = None  # (source, mask) of a sine drift, or None
 
     def window(self, t, n):
         """The drift of the windows of solve t (n steps) of a flattened batch, gains ``[n, B]``."""
         g = np.asarray(self.g)
-        return Drift(np.ascontiguousarray(g.reshape((-1,) + g.shape[-2:])[:, t, :n].T), self.phi, self.jacobian)
+        return Drift(np.ascontiguousarray(g.reshape((-1,) + g.shape[-2:])[:, t, :n].T), self.phi, self.jacobian,
+                     self.sine)
 
 
 class _Window:
-    """The data of a batch of windows, with the transposes and stacked ``[Ad Bd]`` the sweeps use.
+    """The data of a batch of windows, C-contiguous for the compiled sweeps, with the stacked ``[Ad Bd]``.
 
     ``drift``: a :class:`Drift` of gains ``[n, B]`` for nonlinear dynamics, or None."""
 
     def __init__(self, Q, R, xbar, Ad, Bd, c, P, p, drift=None):
-        self.Q, self.R, self.xbar, self.Ad, self.Bd, self.c, self.drift = Q, R, xbar, Ad, Bd, c, drift
+        self.Q, self.R, self.xbar, self.drift = Q, R, xbar, drift
+        self.Ad, self.Bd, self.c = (np.ascontiguousarray(v, dtype=float) for v in (Ad, Bd, c))
         self.P, self.p = 0.5 * (P + _t(P)), p
         self.n, self.nx, self.m = Bd.shape[0], Bd.shape[-2], Bd.shape[-1]
-        self.AB = np.concatenate([Ad, Bd], axis=-1)  # [n, B, nx, nx + m]
-        self.ABt = _t(self.AB)
-        self.Adt, self.Bdt = _t(Ad), _t(Bd)
+        self.AB = np.concatenate([self.Ad, self.Bd], axis=-1)  # [n, B, nx, nx + m]
 
     def rollout(self, x0, u):
         """States ``[n+1, B, nx]`` of the inputs ``u`` from ``x0`` (with ``c`` and the drift: the iterate)."""
         x = np.empty((self.n + 1,) + x0.shape)
+        drift = self.drift
+        if drift is None or drift.sine is not None:
+            if drift is None:
+                g, source, mask = np.zeros((self.n, x0.shape[0])), np.zeros(self.nx, np.int64), np.zeros(self.nx)
+            else:
+                g, (source, mask) = np.ascontiguousarray(drift.g, dtype=float), drift.sine
+            qp_kernels.rollout(self.Ad, self.Bd, self.c, np.ascontiguousarray(x0, dtype=float),
+                               np.ascontiguousarray(u, dtype=float), g, source, mask, x)
+            return x
         x[0] = x0
         drive = _mv(self.Bd, u) + self.c
         for j in range(self.n):
-            x[j + 1] = _mv(self.Ad[j], x[j]) + drive[j]
-            if self.drift is not None:
-                x[j + 1] += self.drift.g[j][:, None] * self.drift.phi(x[j])
+            x[j + 1] = _mv(self.Ad[j], x[j]) + drive[j] + drift.g[j][:, None] * drift.phi(x[j])
         return x
 
     def linearized(self, x):
@@ -241,46 +241,29 @@ class _Window:
 
     def factor(self, sigma_x, sigma_u):
         """Backward Riccati sweep of the Newton step's quadratic part, with the barrier Hessians
-        ``sigma_x [n, B, nx]`` (of x_1..x_n) and ``sigma_u [n, B, m]`` on the diagonals: ``H^-1
-        [n, B, m, m]``, the gains ``K = H^-1 Bd' P Ad [n, B, m, nx]``, the closed loops
-        ``Acl = Ad - Bd K`` and the transposes of both."""
-        nx, n = self.nx, self.n
-        R = self.R + _diag(sigma_u)
-        Q = self.Q[1:] + _diag(sigma_x[:-1])  # of x_1..x_{n-1}
+        ``sigma_x [n, B, nx]`` (of x_1..x_n) and ``sigma_u [n, B, m]`` on the diagonals
+        (``qp_kernels.factor``): ``H^-1 [n, B, m, m]``, the gains ``K = H^-1 Bd' P Ad [n, B, m, nx]``
+        and the closed loops ``Acl = Ad - Bd K``."""
+        n = self.n
+        R = np.ascontiguousarray(self.R + _diag(sigma_u))
+        Q = np.ascontiguousarray(self.Q[1:] + _diag(sigma_x[:-1]))  # of x_1..x_{n-1}
+        P = np.ascontiguousarray(self.P + _diag(sigma_x[n - 1]))
         Hinv = np.empty(R.shape)
-        K = np.empty(R.shape[:-1] + (nx,))
-        P = self.P + _diag(sigma_x[n - 1])
-        for j in range(n - 1, -1, -1):
-            M = self.ABt[j] @ (P @ self.AB[j])  # [[Ad'P Ad, Ad'P Bd], [Bd'P Ad, Bd'P Bd]]
-            Hinv[j] = _inverse(R[j] + M[:, nx:, nx:])
-            K[j] = Hinv[j] @ M[:, nx:, :nx]
-            if j > 0:
-                P = Q[j - 1] + M[:, :nx, :nx] - M[:, :nx, nx:] @ K[j]
-        Acl = self.Ad - self.Bd @ K
-        return Hinv, K, _t(K), Acl, _t(Acl)
+        K = np.empty(R.shape[:-1] + (self.nx,))
+        Acl = np.empty(self.Ad.shape)
+        qp_kernels.factor(self.AB, R, Q, P, Hinv, K, Acl)
+        return Hinv, K, Acl
 
     def solve(self, factor, q, r):
         """The Newton step ``(dx [n+1, B, nx], du [n, B, m])`` for linear terms ``q [n+1, B, nx]`` of
-        the states (``q[0]`` unused) and ``r [n, B, m]`` of the inputs, with the kept factors.
-
-        With ``du_j = -K_j dx_j - kff_j``, ``kff_j = H_j^-1 (r_j + Bd_j' p_{j+1})``, the affine term of
-        the value function obeys ``p_j = q_j - K_j' r_j + Acl_j' p_{j+1}`` (as ``G' H^-1 = K'`` for
-        ``G = Bd' P Ad``), and the states ``dx_{j+1} = Acl_j dx_j - Bd_j kff_j``: one product per
-        step each way, the rest vectorised over the window.
-        """
-        Hinv, K, Kt, Acl, Aclt = factor
-        n = self.n
-        p = np.empty(q.shape)  # p[j]: the affine term of the value function of step j
-        p[n] = q[n]
-        own = q[1:n] - _mv(Kt[1:], r[1:])
-        for j in range(n - 1, 0, -1):
-            p[j] = own[j - 1] + _mv(Aclt[j], p[j + 1])
-        kff = _mv(Hinv, r + _mv(self.Bdt, p[1:]))
-        drive = -_mv(self.Bd, kff)
-        dx = np.zeros(q.shape)
-        for j in range(n):
-            dx[j + 1] = _mv(Acl[j], dx[j]) + drive[j]
-        return dx, -_mv(K, dx[:n]) - kff
+        the states (``q[0]`` unused) and ``r [n, B, m]`` of the inputs, with the kept factors
+        (``qp_kernels.solve``: ``du_j = -K_j dx_j - kff_j``, the affine term of the value function
+        ``p_j = q_j - K_j' r_j + Acl_j' p_{j+1}``, as ``G' H^-1 = K'`` for ``G = Bd' P Ad``)."""
+        Hinv, K, Acl = factor
+        dx, du = np.empty(q.shape), np.empty(r.shape)
+        qp_kernels.solve(Hinv, K, Acl, self.Bd, np.ascontiguousarray(q, dtype=float),
+                         np.ascontiguousarray(r, dtype=float), dx, du)
+        return dx, du
 
     def gradients(self, x, u):
         """The cost's gradient in the states ``[n+1, B, nx]`` (row 0 unused) and inputs ``[n, B, m]``."""
@@ -439,6 +422,19 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
                     iterations=iterations)
 
 
+def solve_episode(system, u_max=np.inf, x_max=np.inf):
+    """The whole episode of ``system`` with its true data as one window from ``x_0 = 0`` (OPT's problem,
+    the terminal cost the last step's ``(x - xbarf)' Qf (x - xbarf)``): states ``[T+1, n]``, inputs
+    ``[T, m]`` (NaN if the solve failed) and the status, "optimal", "optimal_inaccurate" or "failed"."""
+    d = system.layout.fields(ltv_system.step_data(system)[:, None])  # [T, 1, ...]: a batch of one window
+    Ad, Bd, c = ltv_system.discretize(d["A"], d["B"], d["w"], system.variant)
+    P = d["Qf"][-1]
+    solution = solve_windows(d["Q"], d["R"], d["xbar"], Ad, Bd, c, P, -np.einsum("bij,bj->bi", P, d["xbarf"][-1]),
+                             np.zeros((1, system.layout.n)), u_max, x_max)
+    status = {OPTIMAL: "optimal", INACCURATE: "optimal_inaccurate", FAILED: "failed"}[int(solution.status[0])]
+    return solution.x[:, 0], solution.u[:, 0], status
+
+
 def _block_windows(block):
     """The predicted windows of a block of solves as flat vectors ``[t1 - t0, k, B, size]``, time-leading
     (B the flattened batch; entries past a solve's window are zero and unused)."""
@@ -474,7 +470,7 @@ def rollout(system, predictions, terminal, u_max=np.inf, x_max=np.inf, progress=
         def step(t, x_t, u_t):
             return ltv_system.step(system, t, x_t, u_t)
     if drift is not None:
-        drift = Drift(np.broadcast_to(drift.g, lead + (T, k)), drift.phi, drift.jacobian)
+        drift = Drift(np.broadcast_to(drift.g, lead + (T, k)), drift.phi, drift.jacobian, drift.sine)
     P_end = np.broadcast_to(terminal[0], lead + (T, n, n)).reshape(B, T, n, n)
     p_end = np.broadcast_to(terminal[1], lead + (T, n)).reshape(B, T, n)
     windows = ltv_system.window_lengths(T, k)

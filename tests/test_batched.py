@@ -64,7 +64,7 @@ def _reference(d, x0, terminal, b, u_max, x_max):
     return u, status
 
 
-@pytest.mark.parametrize("nx, m", [(2, 2), (3, 1)])
+@pytest.mark.parametrize("nx, m", [(2, 2), (3, 1), (4, 2)])
 def test_random_windows_with_active_bounds_equal_cvxpy(tight, nx, m):
     """Random windows with both boxes: the feasible ones solved to the same inputs, the infeasible ones
     (an input that cannot hold every state in its box) failed."""
@@ -151,6 +151,29 @@ def test_a_backend_that_cannot_solve_the_system_is_refused_in_one_line(tmp_path,
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("nonlinearity", nonlinear_system.NONLINEARITIES)
+def test_the_compiled_sine_rollout_is_the_numpy_rollout_of_the_same_drift(nonlinearity):
+    """A drift given with its sine form rolls out by qp_kernels; the same drift without it by numpy."""
+    rng = np.random.default_rng(5)
+    n, count, nx, m = 9, 4, 3, 2
+    d = _random_windows(rng, count, n, nx, m)
+    g = rng.uniform(0.1, 1.0, size=(n, count))
+    x0, u = rng.uniform(-2.0, 2.0, size=(count, nx)), rng.uniform(-1.0, 1.0, size=(n, count, m))
+    functions = (lambda x: nonlinear_system.phi(x, nonlinearity), lambda x: nonlinear_system.phi_jacobian(x, nonlinearity))
+    states = [qp_batched._Window(d["Q"], d["R"], d["xbar"], d["A"], d["B"], d["w"], d["Qf"][-1], d["xbarf"][-1],
+                                 qp_batched.Drift(g, *functions, sine)).rollout(x0, u)
+              for sine in (nonlinear_system.sine_form(nx, nonlinearity), None)]
+    assert np.abs(states[0] - states[1]).max() <= 1e-12 * np.abs(states[1]).max()
+    assert np.abs(states[0][-1] - _linear_rollout(d, x0, u)[-1]).max() > 1e-3  # the drift acts
+
+
+def _linear_rollout(d, x0, u):
+    x = [x0]
+    for j in range(u.shape[0]):
+        x.append(np.einsum("bij,bj->bi", d["A"][j], x[-1]) + np.einsum("bij,bj->bi", d["B"][j], u[j]) + d["w"][j])
+    return np.stack(x)
+
+
 @pytest.mark.parametrize("name", ["nonlinear", "pendulum"])
 def test_nonlinear_windows_equal_ipopt_on_the_default_grid_first_horizon(monkeypatch, name):
     """The settings of the default nonlinear and pendulum grids (|u| <= 0.5, GAMMA = 0.5) at k = 10,
@@ -169,3 +192,20 @@ def test_nonlinear_windows_equal_ipopt_on_the_default_grid_first_horizon(monkeyp
     assert np.all(batched.failed_solves == 0) and np.all(batched.inaccurate_solves == 0)
     m = mpc.evaluate(system, experiment.solve_opt(settings, system), batched)
     assert np.all(m["regret"] >= -1e-6)
+
+
+@pytest.mark.parametrize("u_max, x_max", [(0.5, np.inf), (0.5, 1.0)])
+def test_the_whole_episode_solved_as_one_window_is_cvxpys_opt(tight, u_max, x_max):
+    """OPT of the constrained system (T = 100) by qp_batched (what starts IPOPT for the nonlinear OPT)
+    equals CVXPY's at tight tolerance."""
+    system = ls.make_system(100, 100)
+    cvxpy_opt, batched_opt = (mpc.solve_opt(system, u_max, x_max, solver=solver) for solver in ("cvxpy", "batched"))
+    assert batched_opt.status == "optimal"
+    assert np.abs(batched_opt.u).max() > u_max - 1e-9  # the bound binds
+    assert np.abs(batched_opt.u - cvxpy_opt.u).max() <= 1e-6
+    assert abs(batched_opt.cost - cvxpy_opt.cost) <= 1e-8 * cvxpy_opt.cost
+
+
+def test_an_unknown_opt_solver_is_refused():
+    with pytest.raises(ValueError, match="solver must be one of"):
+        mpc.solve_opt(ls.make_system(10, 100), 0.5, solver="ipopt")
