@@ -25,7 +25,12 @@ complementarity and slack residuals are below ``TOLERANCE`` and its last Newton 
 below ``STEP_TOLERANCE``: the step, not the gradient of the Lagrangian, measures the distance of
 the inputs from the solution also where the predicted R is clipped to 1e-6 (a gradient of 1e-10
 is then an input error of 1e-4), and the multipliers, whose accuracy is limited by those large
-barrier Hessians, do not enter the inputs' steps. A window that reaches ``MAX_ITERATIONS`` is
+barrier Hessians, do not enter the inputs' steps. At the centring floor the steps themselves reach
+the rounding noise of those Hessians, 1e-9 to 1e-7 with an active state box, and grow again if
+the iterations go on: a window at the floor whose step stops shrinking while below
+``STALL_STEP`` is optimal too (its inputs are then as accurate as double precision makes them;
+without this, windows that met every test but the step's wandered off for the remaining
+iterations, and which did depended on the rounding of the sums). A window that reaches ``MAX_ITERATIONS`` is
 inaccurate if all three are below ``LOOSE_TOLERANCE`` and failed otherwise (an infeasible state
 box ends there). A window is frozen once optimal.
 
@@ -52,6 +57,7 @@ import qp_kernels
 
 TOLERANCE = 1e-10  # optimal: mean complementarity and slack residuals below this
 STEP_TOLERANCE = 1e-9  # optimal: the last Newton step of the inputs below this
+STALL_STEP = 1e-7  # optimal too: at the floor, a step that does not shrink and is below this (rounding noise)
 MU_FLOOR = 1e-11  # the centring target is at least this: s z does not collapse below rounding
 LOOSE_TOLERANCE = 1e-6  # inaccurate (applied, counted) below this after MAX_ITERATIONS, failed above
 MAX_ITERATIONS = 60  # interior-point iterations per solve
@@ -104,10 +110,6 @@ def _window_max(a):
     return a.max(axis=0).max(axis=-1)
 
 
-def _window_min(a):
-    return a.min(axis=0).min(axis=-1)
-
-
 def _per_window(a):
     """A window's value ``[B]`` broadcast against entries ``[n, B, d]``."""
     return a[None, :, None]
@@ -115,7 +117,8 @@ def _per_window(a):
 
 class _Box:
     """The bounds ``|v| <= b`` of one group of entries ``v [n, B, d]`` (inputs or states), their
-    slacks and multipliers. Entries without a bound keep ``s = 1, z = 0`` and take no part."""
+    slacks and multipliers. Entries without a bound keep ``s = 1, z = 0`` and take no part. The
+    elementwise work is ``qp_kernels``' (one pass over the entries per operation)."""
 
     def __init__(self, v, bound):
         b = np.broadcast_to(bound, v.shape)
@@ -127,53 +130,50 @@ class _Box:
         self.s_lo = np.maximum(self.b + v, floor) * self.mask + free
         self.z_up, self.z_lo = self.mask / self.s_up, self.mask / self.s_lo
         self.count = _window_sum(self.mask)
+        self.no_correction = (np.zeros(v.shape), np.zeros(v.shape))
 
-    def residuals(self, v):
-        """Slack residuals ``r+ = v + s+ - b``, ``r- = -v + s- - b`` (zero for no bound)."""
-        return (v + self.s_up - self.b) * self.mask, (-v + self.s_lo - self.b) * self.mask
+    def _state(self):
+        return self.b, self.mask, self.s_up, self.s_lo, self.z_up, self.z_lo
 
-    def complementarity(self):
-        """Sum of ``s z`` over the entries of each window, ``[B]``."""
-        return _window_sum(self.s_up * self.z_up + self.s_lo * self.z_lo)
+    def measures(self, v, complementarity, primal):
+        """Adds each window's sum of ``s z`` to ``complementarity [B]`` and raises ``primal [B]`` to its
+        largest slack residual ``r+ = v + s+ - b``, ``r- = -v + s- - b``."""
+        qp_kernels.box_measures(v, *self._state(), complementarity, primal)
 
     def hessian(self):
         return self.z_up / self.s_up + self.z_lo / self.s_lo
 
-    def linear(self, v, target, corr_up=0.0, corr_lo=0.0):
-        """The term of the Newton step's linear cost; ``target [B]``: sigma mu of each window."""
-        r_up, r_lo = self.residuals(v)
-        target = _per_window(target) * self.mask
-        return (target - corr_up + self.z_up * r_up) / self.s_up - (target - corr_lo + self.z_lo * r_lo) / self.s_lo
+    def linear(self, v, target, correction=None):
+        """The term of the Newton step's linear cost; ``target [B]``: sigma mu of each window;
+        ``correction``: Mehrotra's ``(ds+ dz+, ds- dz-)`` of the predictor, or None."""
+        out = np.empty(v.shape)
+        qp_kernels.box_linear(v, *self._state(), target, *(correction or self.no_correction), out)
+        return out
 
-    def directions(self, v, dv, target, corr_up=0.0, corr_lo=0.0):
-        """Slack and multiplier steps ``(ds+, ds-, dz+, dz-)`` for the primal step ``dv``."""
-        r_up, r_lo = self.residuals(v)
-        target = _per_window(target) * self.mask
-        ds_up, ds_lo = (-r_up - dv) * self.mask, (-r_lo + dv) * self.mask
-        dz_up = (target - corr_up - self.s_up * self.z_up - self.z_up * ds_up) / self.s_up
-        dz_lo = (target - corr_lo - self.s_lo * self.z_lo - self.z_lo * ds_lo) / self.s_lo
-        return ds_up, ds_lo, dz_up * self.mask, dz_lo * self.mask
+    def directions(self, v, dv, target, correction=None):
+        """Slack and multiplier steps ``(ds+, ds-, dz+, dz-)`` for the primal step ``dv``, and the
+        largest step ``[B]`` that keeps every slack and multiplier positive (inf: any)."""
+        steps = tuple(np.empty(v.shape) for _ in range(4))
+        alpha = np.empty(v.shape[1])
+        qp_kernels.box_directions(v, np.ascontiguousarray(dv), *self._state(), target,
+                                  *(correction or self.no_correction), *steps, alpha)
+        return steps, alpha
 
-    def step_limit(self, directions):
-        """The largest step ``[B]`` that keeps every slack and multiplier positive (inf: any)."""
-        alpha = np.full(self.mask.shape[1], np.inf)
-        for value, d in zip((self.s_up, self.s_lo, self.z_up, self.z_lo), directions):
-            ratio = np.where(d < 0, -value / np.where(d < 0, d, -1.0), np.inf)
-            alpha = np.minimum(alpha, _window_min(ratio))
-        return alpha
+    def complementarity_after(self, directions, alpha, out):
+        """Adds each window's sum of ``s z`` after a step of length ``alpha [B]`` to ``out [B]``."""
+        qp_kernels.box_complementarity_after(self.mask, self.s_up, self.s_lo, self.z_up, self.z_lo, *directions,
+                                             alpha, out)
 
-    def complementarity_after(self, directions, alpha):
-        """Sum of ``s z`` of each window after a step of length ``alpha [B]``."""
-        a = _per_window(alpha)
-        ds_up, ds_lo, dz_up, dz_lo = directions
-        total = (self.s_up + a * ds_up) * (self.z_up + a * dz_up) + (self.s_lo + a * ds_lo) * (self.z_lo + a * dz_lo)
-        return _window_sum(total * self.mask)
+    def log_slacks(self, directions, alpha, out):
+        """Adds each window's ``sum log s`` after a step of length ``alpha [B]`` to ``out [B]``."""
+        qp_kernels.box_log_slacks(self.mask, self.s_up, self.s_lo, *directions[:2], alpha, out)
+
+    def log_slope(self, directions, out):
+        """Adds each window's derivative of ``sum log s`` along the slack steps to ``out [B]``."""
+        qp_kernels.box_log_slope(self.mask, self.s_up, self.s_lo, *directions[:2], out)
 
     def advance(self, directions, alpha):
-        a = _per_window(alpha)
-        ds_up, ds_lo, dz_up, dz_lo = directions
-        self.s_up, self.s_lo = self.s_up + a * ds_up, self.s_lo + a * ds_lo
-        self.z_up, self.z_lo = self.z_up + a * dz_up, self.z_lo + a * dz_lo
+        qp_kernels.box_advance(self.s_up, self.s_lo, self.z_up, self.z_lo, *directions, alpha)
 
 
 @dataclass(frozen=True)
@@ -203,9 +203,10 @@ class _Window:
     ``drift``: a :class:`Drift` of gains ``[n, B]`` for nonlinear dynamics, or None."""
 
     def __init__(self, Q, R, xbar, Ad, Bd, c, P, p, drift=None):
-        self.Q, self.R, self.xbar, self.drift = Q, R, xbar, drift
-        self.Ad, self.Bd, self.c = (np.ascontiguousarray(v, dtype=float) for v in (Ad, Bd, c))
-        self.P, self.p = 0.5 * (P + _t(P)), p
+        self.drift = drift
+        self.Q, self.R, self.xbar, self.Ad, self.Bd, self.c = (np.ascontiguousarray(v, dtype=float)
+                                                               for v in (Q, R, xbar, Ad, Bd, c))
+        self.P, self.p = np.ascontiguousarray(0.5 * (P + _t(P))), np.ascontiguousarray(p, dtype=float)
         self.n, self.nx, self.m = Bd.shape[0], Bd.shape[-2], Bd.shape[-1]
         self.AB = np.concatenate([self.Ad, self.Bd], axis=-1)  # [n, B, nx, nx + m]
 
@@ -235,9 +236,9 @@ class _Window:
 
     def cost(self, x, u):
         """The window cost of each window ``[B]`` (without the constant term of ``x_0``)."""
-        e = x[1: self.n] - self.xbar[1:]
-        stage = _window_sum(e * _mv(self.Q[1:], e)) + _window_sum(u * _mv(self.R, u))
-        return 0.5 * stage + 0.5 * np.sum(x[self.n] * _mv(self.P, x[self.n]), axis=-1) + np.sum(self.p * x[self.n], -1)
+        out = np.empty(x.shape[1])
+        qp_kernels.window_cost(x, u, self.Q, self.R, self.xbar, self.P, self.p, out)
+        return out
 
     def factor(self, sigma_x, sigma_u):
         """Backward Riccati sweep of the Newton step's quadratic part, with the barrier Hessians
@@ -266,22 +267,22 @@ class _Window:
         return dx, du
 
     def gradients(self, x, u):
-        """The cost's gradient in the states ``[n+1, B, nx]`` (row 0 unused) and inputs ``[n, B, m]``."""
-        q = np.zeros(x.shape)
-        q[1: self.n] = _mv(self.Q[1:], x[1: self.n] - self.xbar[1:])
-        q[self.n] = _mv(self.P, x[self.n]) + self.p
-        return q, _mv(self.R, u)
+        """The cost's gradient in the states ``[n+1, B, nx]`` (row 0 zero) and inputs ``[n, B, m]``."""
+        q, r = np.empty(x.shape), np.empty(u.shape)
+        qp_kernels.window_gradients(x, u, self.Q, self.R, self.xbar, self.P, self.p, q, r)
+        return q, r
 
 
 def _merit_slope(q, r, dx, du, boxes, directions, target):
     """The derivative ``[B]`` of the barrier merit ``cost - target sum log s`` along a step: the cost's
     gradient ``q, r`` against the step of the states ``dx`` (the linearized dynamics: exact at the
     current plan) and inputs ``du``, and the barrier's against the slack steps."""
-    slope = _window_sum(q[1:] * dx[1:]) + _window_sum(r * du)
+    states, inputs, logs = np.empty(du.shape[1]), np.empty(du.shape[1]), np.zeros(du.shape[1])
+    qp_kernels.window_dot(q, dx, 1, states)
+    qp_kernels.window_dot(r, du, 0, inputs)
     for name, box in boxes.items():
-        ds_up, ds_lo = directions[name][:2]
-        slope = slope - target * _window_sum(box.mask * (ds_up / box.s_up + ds_lo / box.s_lo))
-    return slope
+        box.log_slope(directions[name], logs)
+    return states + inputs - target * logs
 
 
 def _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha):
@@ -291,11 +292,9 @@ def _line_search(window, u, x, du, dx, q, r, boxes, directions, target, alpha):
     (up to rounding, ``MERIT_ROUNDING`` relative). Returns the step lengths and the states of the
     accepted inputs."""
     def barrier(a):
-        total = 0.0
+        total = np.zeros(a.shape)
         for name, box in boxes.items():
-            ds_up, ds_lo = directions[name][:2]
-            logs = np.log(box.s_up + _per_window(a) * ds_up) + np.log(box.s_lo + _per_window(a) * ds_lo)
-            total = total + _window_sum(box.mask * logs)
+            box.log_slacks(directions[name], a, total)
         return total
 
     slope = _merit_slope(q, r, dx, du, boxes, directions, target)
@@ -338,25 +337,24 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
     boxes = {"u": _Box(u, u_max), "x": _Box(x[1:], x_max)}
     boxes = {name: box for name, box in boxes.items() if box.mask.any()}
     pairs = np.maximum(2 * sum(box.count for box in boxes.values()), 1)  # complementarity pairs per window
-    no_correction = (0.0, 0.0)
     done = np.zeros(B, dtype=bool)
     step = np.full(B, np.inf)  # the largest entry of the last Newton step of the inputs
+    previous = np.full(B, np.inf)  # that of the step before
     iterations = 0
 
     def measures():
         """Mean complementarity and largest slack residual of each window ``[B]``."""
         v = {"u": u, "x": x[1:]}
-        mu = sum(box.complementarity() for box in boxes.values()) / pairs
-        primal = np.zeros(B)
+        complementarity, primal = np.zeros(B), np.zeros(B)
         for name, box in boxes.items():
-            for r in box.residuals(v[name]):
-                primal = np.maximum(primal, _window_max(np.abs(r)))
-        return mu, primal
+            box.measures(v[name], complementarity, primal)
+        return complementarity / pairs, primal
 
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while True:
             mu, primal = measures()
-            done |= (mu <= TOLERANCE) & (primal <= TOLERANCE) & (step <= STEP_TOLERANCE)
+            stalled = (step >= previous) & (step <= STALL_STEP)
+            done |= (mu <= TOLERANCE) & (primal <= TOLERANCE) & ((step <= STEP_TOLERANCE) | stalled)
             if done.all() or iterations == MAX_ITERATIONS:
                 break
             iterations += 1
@@ -370,21 +368,23 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
             def newton(target, corr):
                 q_step, r_step = q.copy(), r.copy()
                 if "x" in boxes:
-                    q_step[1:] += boxes["x"].linear(v["x"], target, *corr.get("x", no_correction))
+                    q_step[1:] += boxes["x"].linear(v["x"], target, corr.get("x"))
                 if "u" in boxes:
-                    r_step += boxes["u"].linear(v["u"], target, *corr.get("u", no_correction))
+                    r_step += boxes["u"].linear(v["u"], target, corr.get("u"))
                 dx, du = linear.solve(factor, q_step, r_step)
                 dv = {"u": du, "x": dx[1:]}
-                directions = {name: box.directions(v[name], dv[name], target, *corr.get(name, no_correction))
-                              for name, box in boxes.items()}
-                alpha = np.full(B, np.inf)
+                directions, alpha = {}, np.full(B, np.inf)
                 for name, box in boxes.items():
-                    alpha = np.minimum(alpha, box.step_limit(directions[name]))
+                    directions[name], limit = box.directions(v[name], dv[name], target, corr.get(name))
+                    alpha = np.minimum(alpha, limit)
                 return dx, du, directions, alpha
 
             _, _, affine, alpha = newton(np.zeros(B), {})  # the predictor: no centring
             alpha = np.minimum(1.0, alpha)
-            mu_affine = sum(box.complementarity_after(affine[name], alpha) for name, box in boxes.items()) / pairs
+            mu_affine = np.zeros(B)
+            for name, box in boxes.items():
+                box.complementarity_after(affine[name], alpha, mu_affine)
+            mu_affine /= pairs
             centring = np.where(mu > 0, np.clip(mu_affine / np.where(mu > 0, mu, 1.0), 0.0, 1.0) ** 3, 0.0)
             corr = {name: (d[0] * d[2], d[1] * d[3]) for name, d in affine.items()}  # Mehrotra's ds dz
             target = np.maximum(centring * mu, MU_FLOOR)
@@ -406,7 +406,7 @@ def solve_windows(Q, R, xbar, Ad, Bd, c, P, p, x0, u_max=np.inf, x_max=np.inf, d
                                   for name, d in directions.items()}
                     alpha = np.where(ascent, centred[3], alpha)
             alpha = np.where(done, 0.0, np.minimum(1.0, TAU * alpha))
-            step = np.where(done, step, _window_max(np.abs(du)))
+            previous, step = step, np.where(done, step, _window_max(np.abs(du)))
             if drift is None:
                 u, x = u + _per_window(alpha) * du, x + _per_window(alpha) * dx
             else:

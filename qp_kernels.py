@@ -186,3 +186,192 @@ def rollout(Ad, Bd, c, x0, u, g, source, mask, x):
                 if mask[i] != 0.0:
                     s += g[j, b] * mask[i] * np.sin(x[j, b, source[i]])
                 x[j + 1, b, i] = s
+
+
+# --- the bounds |v| <= b of one group of entries v [n, B, d] (qp_batched._Box) ----------------------
+# Entries without a bound have mask 0 (s = 1, z = 0) and take no part; per-window values are [B].
+
+
+@njit(cache=True)
+def box_linear(v, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr_lo, out):
+    """The bounds' term of the Newton step's linear cost, with the slack residuals ``r+ = v + s+ - b``,
+    ``r- = -v + s- - b``: ``(t - corr+ + z+ r+) / s+ - (t - corr- + z- r-) / s-``, ``t = target`` of the
+    window where bounded. Writes ``out [n, B, d]``."""
+    n, B, d = v.shape
+    for j in range(n):
+        for w in range(B):
+            for i in range(d):
+                k = mask[j, w, i]
+                r_up = (v[j, w, i] + s_up[j, w, i] - b[j, w, i]) * k
+                r_lo = (-v[j, w, i] + s_lo[j, w, i] - b[j, w, i]) * k
+                t = target[w] * k
+                out[j, w, i] = ((t - corr_up[j, w, i] + z_up[j, w, i] * r_up) / s_up[j, w, i]
+                                - (t - corr_lo[j, w, i] + z_lo[j, w, i] * r_lo) / s_lo[j, w, i])
+
+
+@njit(cache=True)
+def box_directions(v, dv, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr_lo,
+                   ds_up, ds_lo, dz_up, dz_lo, alpha):
+    """Slack and multiplier steps for the primal step ``dv`` (``ds+ = -r+ - dv``, ``ds- = -r- + dv``,
+    ``dz = (t - corr - s z - z ds) / s``), written into ``ds_up .. dz_lo``, and in ``alpha [B]`` the
+    largest step of each window that keeps every slack and multiplier positive (inf: any)."""
+    n, B, d = v.shape
+    for w in range(B):
+        alpha[w] = np.inf
+    for j in range(n):
+        for w in range(B):
+            for i in range(d):
+                k = mask[j, w, i]
+                r_up = (v[j, w, i] + s_up[j, w, i] - b[j, w, i]) * k
+                r_lo = (-v[j, w, i] + s_lo[j, w, i] - b[j, w, i]) * k
+                t = target[w] * k
+                a_up = (-r_up - dv[j, w, i]) * k
+                a_lo = (-r_lo + dv[j, w, i]) * k
+                c_up = (t - corr_up[j, w, i] - s_up[j, w, i] * z_up[j, w, i] - z_up[j, w, i] * a_up) / s_up[j, w, i] * k
+                c_lo = (t - corr_lo[j, w, i] - s_lo[j, w, i] * z_lo[j, w, i] - z_lo[j, w, i] * a_lo) / s_lo[j, w, i] * k
+                ds_up[j, w, i], ds_lo[j, w, i], dz_up[j, w, i], dz_lo[j, w, i] = a_up, a_lo, c_up, c_lo
+                if a_up < 0.0:
+                    alpha[w] = min(alpha[w], -s_up[j, w, i] / a_up)
+                if a_lo < 0.0:
+                    alpha[w] = min(alpha[w], -s_lo[j, w, i] / a_lo)
+                if c_up < 0.0:
+                    alpha[w] = min(alpha[w], -z_up[j, w, i] / c_up)
+                if c_lo < 0.0:
+                    alpha[w] = min(alpha[w], -z_lo[j, w, i] / c_lo)
+
+
+@njit(cache=True)
+def box_measures(v, b, mask, s_up, s_lo, z_up, z_lo, complementarity, primal):
+    """Adds each window's sum of ``s z`` to ``complementarity [B]``; raises ``primal [B]`` to its
+    largest slack residual."""
+    n, B, d = v.shape
+    for j in range(n):
+        for w in range(B):
+            for i in range(d):
+                k = mask[j, w, i]
+                complementarity[w] += (s_up[j, w, i] * z_up[j, w, i] + s_lo[j, w, i] * z_lo[j, w, i]) * k
+                r_up = abs((v[j, w, i] + s_up[j, w, i] - b[j, w, i]) * k)
+                r_lo = abs((-v[j, w, i] + s_lo[j, w, i] - b[j, w, i]) * k)
+                primal[w] = max(primal[w], r_up, r_lo)
+
+
+@njit(cache=True)
+def box_complementarity_after(mask, s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up, dz_lo, alpha, out):
+    """Adds each window's sum of ``s z`` after a step of length ``alpha [B]`` to ``out [B]``."""
+    n, B, d = mask.shape
+    for j in range(n):
+        for w in range(B):
+            a = alpha[w]
+            for i in range(d):
+                out[w] += ((s_up[j, w, i] + a * ds_up[j, w, i]) * (z_up[j, w, i] + a * dz_up[j, w, i])
+                           + (s_lo[j, w, i] + a * ds_lo[j, w, i]) * (z_lo[j, w, i] + a * dz_lo[j, w, i])) * mask[j, w, i]
+
+
+@njit(cache=True)
+def box_advance(s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up, dz_lo, alpha):
+    """The slacks and multipliers after a step of length ``alpha [B]``, in place."""
+    n, B, d = s_up.shape
+    for j in range(n):
+        for w in range(B):
+            a = alpha[w]
+            for i in range(d):
+                s_up[j, w, i] += a * ds_up[j, w, i]
+                s_lo[j, w, i] += a * ds_lo[j, w, i]
+                z_up[j, w, i] += a * dz_up[j, w, i]
+                z_lo[j, w, i] += a * dz_lo[j, w, i]
+
+
+@njit(cache=True)
+def box_log_slacks(mask, s_up, s_lo, ds_up, ds_lo, alpha, out):
+    """Adds each window's ``sum log s`` after a step of length ``alpha [B]`` to ``out [B]``."""
+    n, B, d = mask.shape
+    for j in range(n):
+        for w in range(B):
+            a = alpha[w]
+            for i in range(d):
+                if mask[j, w, i] != 0.0:
+                    out[w] += (np.log(s_up[j, w, i] + a * ds_up[j, w, i])
+                               + np.log(s_lo[j, w, i] + a * ds_lo[j, w, i])) * mask[j, w, i]
+
+
+@njit(cache=True)
+def box_log_slope(mask, s_up, s_lo, ds_up, ds_lo, out):
+    """Adds each window's derivative of ``sum log s`` along the slack steps, ``sum ds / s``, to ``out [B]``."""
+    n, B, d = mask.shape
+    for j in range(n):
+        for w in range(B):
+            for i in range(d):
+                out[w] += (ds_up[j, w, i] / s_up[j, w, i] + ds_lo[j, w, i] / s_lo[j, w, i]) * mask[j, w, i]
+
+
+# --- window costs ----------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def window_cost(x, u, Q, R, xbar, P, p, out):
+    """Each window's cost ``1/2 sum_{1<=j<n} e_j' Q_j e_j + 1/2 sum_j u_j' R_j u_j + 1/2 x_n' P x_n + p' x_n``
+    (``e = x - xbar``; without the constant term of ``x_0``), written into ``out [B]``."""
+    n, B, m = u.shape
+    nx = x.shape[2]
+    for w in range(B):
+        total = 0.0
+        for j in range(1, n):
+            for i in range(nx):
+                e_i = x[j, w, i] - xbar[j, w, i]
+                s = 0.0
+                for l in range(nx):
+                    s += Q[j, w, i, l] * (x[j, w, l] - xbar[j, w, l])
+                total += e_i * s
+        for j in range(n):
+            for a in range(m):
+                s = 0.0
+                for l in range(m):
+                    s += R[j, w, a, l] * u[j, w, l]
+                total += u[j, w, a] * s
+        end = 0.0
+        for i in range(nx):
+            s = 0.0
+            for l in range(nx):
+                s += P[w, i, l] * x[n, w, l]
+            end += x[n, w, i] * (0.5 * s + p[w, i])
+        out[w] = 0.5 * total + end
+
+
+@njit(cache=True)
+def window_gradients(x, u, Q, R, xbar, P, p, q, r):
+    """The cost's gradient in the states, ``q [n+1, B, nx]`` (``q_j = Q_j (x_j - xbar_j)`` for
+    ``1 <= j < n``, ``q_n = P x_n + p``, row 0 zero), and in the inputs, ``r = R u [n, B, m]``."""
+    n, B, m = u.shape
+    nx = x.shape[2]
+    for w in range(B):
+        for i in range(nx):
+            q[0, w, i] = 0.0
+        for j in range(1, n):
+            for i in range(nx):
+                s = 0.0
+                for l in range(nx):
+                    s += Q[j, w, i, l] * (x[j, w, l] - xbar[j, w, l])
+                q[j, w, i] = s
+        for i in range(nx):
+            s = p[w, i]
+            for l in range(nx):
+                s += P[w, i, l] * x[n, w, l]
+            q[n, w, i] = s
+        for j in range(n):
+            for a in range(m):
+                s = 0.0
+                for l in range(m):
+                    s += R[j, w, a, l] * u[j, w, l]
+                r[j, w, a] = s
+
+
+@njit(cache=True)
+def window_dot(a, b, start, out):
+    """Writes each window's ``sum_{j >= start} a_j . b_j`` of ``a, b [n, B, d]`` into ``out [B]``."""
+    n, B, d = a.shape
+    for w in range(B):
+        s = 0.0
+        for j in range(start, n):
+            for i in range(d):
+                s += a[j, w, i] * b[j, w, i]
+        out[w] = s

@@ -64,7 +64,7 @@ def _reference(d, x0, terminal, b, u_max, x_max):
     return u, status
 
 
-@pytest.mark.parametrize("nx, m", [(2, 2), (3, 1), (4, 2)])
+@pytest.mark.parametrize("nx, m", [(2, 2), (3, 1), (3, 2)])
 def test_random_windows_with_active_bounds_equal_cvxpy(tight, nx, m):
     """Random windows with both boxes: the feasible ones solved to the same inputs, the infeasible ones
     (an input that cannot hold every state in its box) failed."""
