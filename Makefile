@@ -30,15 +30,16 @@ figures: data
 	$(PYTHON) plot_adaptive_horizon.py
 
 # The grid and curve studies of the constrained, nonlinear and pendulum systems, and their figures
-# beside the LTV ones (the six studies took 106 minutes of wall time here on one core; each sweep now
-# runs its chunks on one Dask worker per core, WORKERS = 0: see parallel.py).
+# beside the LTV ones, with the batched interior-point backend (qp_batched; the DPP and IPOPT backends
+# give the same inputs to 1e-6 and 1e-5, and took 106 minutes for these six studies here). Each sweep
+# runs its chunks on one Dask worker per core (WORKERS = 0: see parallel.py).
 systems: data
-	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=dpp --out_dir=data/param_noise_constrained
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=dpp --out_dir=data/regret_curve_constrained
-	$(PYTHON) run_ltv_with_param_noise.py --system=nonlinear --backend=ipopt --out_dir=data/param_noise_nonlinear
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=nonlinear --backend=ipopt --out_dir=data/regret_curve_nonlinear
-	$(PYTHON) run_ltv_with_param_noise.py --system=pendulum --backend=ipopt --out_dir=data/param_noise_pendulum
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=pendulum --backend=ipopt --out_dir=data/regret_curve_pendulum
+	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=batched --out_dir=data/param_noise_constrained
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=batched --out_dir=data/regret_curve_constrained
+	$(PYTHON) run_ltv_with_param_noise.py --system=nonlinear --backend=batched --out_dir=data/param_noise_nonlinear
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=nonlinear --backend=batched --out_dir=data/regret_curve_nonlinear
+	$(PYTHON) run_ltv_with_param_noise.py --system=pendulum --backend=batched --out_dir=data/param_noise_pendulum
+	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=pendulum --backend=batched --out_dir=data/regret_curve_pendulum
 	$(PYTHON) run_perturbation_analysis.py
 	$(PYTHON) plot_dynamic_regret.py
 	$(PYTHON) plot_perturbation_analysis.py

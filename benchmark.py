@@ -18,12 +18,15 @@
    compares the two at tight tolerance). With BATCHED_GRID, the default constrained grid
    (``--system=ltv-constrained --backend=batched``) end to end for every WORKERS of
    BATCHED_GRID_WORKERS, beside the DPP time of that grid estimated from the DPP rates (the rate
-   of the nearest sampled horizon for the others; on one core).
+   of the nearest sampled horizon for the others; on one core); with BATCHED_CURVE, the default
+   curve study of the system (``run_ltv_dynamic_regret_curve_analysis.py``, T = 20..200, k = T/10,
+   T/2, T) end to end too.
 4. The nonlinear backend (CasADi + IPOPT, one program per horizon re-solved with warm starts):
    solves per second on the nonlinear system (GAMMA = NONLINEAR_GAMMA) and on the pendulum, with
    the same bound, one episode each at every horizon of CONSTRAINED_HORIZONS. The batched backend
    against IPOPT on both, as against DPP in 3 (same episodes, rates, ratio, input difference, and
-   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid). IPOPT runs at
+   with BATCHED_GRID the default grid end to end beside the estimated IPOPT grid, with
+   BATCHED_CURVE the default curve study). IPOPT runs at
    its tolerance 1e-10, whose inputs are off by up to 1.5e-5 from those at 1e-13 on the pendulum
    at k = 50, where the batched backend's are within 3e-6.
 5. With NN_RUN, the default run of run_ltv_with_nn_predictions.py end to end (50,000 training
@@ -70,6 +73,7 @@ import pandas as pd
 import experiment
 import ltv_system
 import mpc
+import run_ltv_dynamic_regret_curve_analysis as curve
 import run_ltv_with_param_noise as grid
 
 # -----------------------------------------------------------------------------------------------
@@ -81,6 +85,7 @@ CONSTRAINED_U_MAX = 0.5  # input bound of the constrained, nonlinear and pendulu
 BATCHED_SEEDS = (200,)  # noise seeds of the episodes solved by both the batched and the DPP backend
 BATCHED_GRID = True  # also time the default constrained, nonlinear and pendulum grids with the batched backend
 BATCHED_GRID_WORKERS = (0,)  # WORKERS of those grid runs (0: the default, one Dask worker per core; 1: in process)
+BATCHED_CURVE = True  # also time the default curve studies of those systems with the batched backend
 NONLINEAR_GAMMA = 0.5  # strength of the nonlinearity of the timed nonlinear episodes
 NN_RUN = True  # also time the default network experiment (about a minute and a half)
 THREAD_RUN = True  # also time network training for every thread count of THREAD_COUNTS (up to 2 minutes)
@@ -222,6 +227,18 @@ def batched_against(s, name):
                                      f"WORKERS = {workers})", "value": estimate / seconds}]
             print(f"{name} batched grid, WORKERS = {workers}: {seconds:.1f} s end to end, "
                   f"{estimate / seconds:.0f}x the estimated {reference} grid")
+    if s["BATCHED_CURVE"]:
+        for workers in s["BATCHED_GRID_WORKERS"]:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                curve.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
+                            f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
+                seconds = time.perf_counter() - t0
+            episodes = len(curve.NOISE_TYPES) * len(curve.NOISE_STRENGTHS) * len(curve.NOISE_SEEDS) * len(
+                curve.EPISODE_LENGTHS) * len(curve.HORIZON_RATIOS)
+            rows.append({"measurement": f"{name} batched curve study, WORKERS = {workers}, end to end [s]",
+                         "episodes": episodes, "value": seconds})
+            print(f"{name} batched curve study, WORKERS = {workers}: {seconds:.1f} s end to end")
     return rows
 
 

@@ -107,7 +107,7 @@ def test_a_complete_table_holds_every_combination_of_its_settings_once(tmp_path)
 def test_the_command_of_a_system_folder_is_the_makefiles():
     """A missing folder of `make systems` is reported with the exact command that makes it."""
     command = experiment.makefile_command("run_ltv_with_param_noise.py", "data/param_noise_pendulum", "systems")
-    assert command == ("run_ltv_with_param_noise.py --system=pendulum --backend=ipopt "
+    assert command == ("run_ltv_with_param_noise.py --system=pendulum --backend=batched "
                        "--out_dir=data/param_noise_pendulum` or `make systems")
     other = experiment.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
     assert other.startswith("run_ltv_dynamic_regret_curve_analysis.py --system=<its system>")
