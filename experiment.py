@@ -408,6 +408,9 @@ _GRIDS = {
 def _adaptive_grid(s):
     import adaptive
 
+    if s.get("PREDICTIONS", "noise") == "network":  # one episode per checkpoint of the network
+        return {"controller": tuple(adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])),
+                "train_steps": s["TRAIN_CHECKPOINTS"]}
     return {"controller": tuple(adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])), "noise_type": s["NOISE_TYPES"],
             "noise_strength": s["NOISE_STRENGTHS"], "seed": s["SEEDS"], "episode": range(s["EPISODES"])}
 

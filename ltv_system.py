@@ -292,6 +292,18 @@ def step_data(system):
                                   "B": system.B, "w": system.w, "Qf": system.Qf, "xbarf": system.xbarf})
 
 
+def from_step_data(z, layout, variant, system_seed=0):
+    """The system whose :func:`step_data` is ``z [T, layout.size]`` (the inverse of step_data).
+
+    The true terminal cost and reference, ``Q[T]`` and ``xbar[T]``, are the terminal entries of the
+    last step (as in every system this module makes, where ``Qf = Q[1:]``).
+    """
+    d = layout.fields(np.asarray(z, dtype=float))
+    return LTVSystem(Q=np.concatenate([d["Q"], d["Qf"][-1:]]), R=d["R"],
+                     xbar=np.concatenate([d["xbar"], d["xbarf"][-1:]]), A=d["A"], B=d["B"], w=d["w"],
+                     variant=variant, system_seed=system_seed, Qf=d["Qf"], xbarf=d["xbarf"])
+
+
 # --- the published packed vector (n = m = 2) -----------------------------------------------
 
 

@@ -10,12 +10,28 @@ benchmark of the GAPS/BAPS code: the double integrator, errors accumulating alon
     python run_adaptive_horizon.py --episode_length=1000000 --out_dir=data/adaptive_horizon_1e6
     python run_adaptive_horizon.py --noise_model=iid --noise_strengths=0.01,0.025,0.1 --seeds=0,1,2 --out_dir=/tmp/a
 
+With ``PREDICTIONS = "network"`` the predictions are those of the network that
+run_ltv_with_nn_predictions.py trained (NETWORK_DIR), one episode per checkpoint, on the paper's
+system it learned (SYSTEM "ltv" with that folder's EPISODE_LENGTH, SYSTEM_SEED and VARIANT, the
+published "myopic" terminal cost): fixed-<k>, best-fixed and the own rule "bootstrap-horizon"
+(``adaptive.bootstrap_horizons``); the noise settings, SEEDS and EPISODES do not apply and are
+refused unless left at their defaults:
+
+    python run_adaptive_horizon.py --predictions=network --system=ltv --terminal_cost=myopic \
+        --controllers=fixed,best-fixed,bootstrap-horizon --horizons=1,2,...,100 --episode_length=100 \
+        --system_seed=100 --out_dir=data/adaptive_horizon_network
+
 Writes into OUT_DIR: results.csv (one row per controller, noise setting, strength, seed and
-episode: cost, cost relative to the LQR law of the same episode, OPT's cost and the regret),
+episode: cost, cost relative to the LQR law of the same episode, OPT's cost and the regret;
+with a network, one row per controller and checkpoint, ``train_steps``, ``noise_type`` "network",
+``noise_strength`` NaN, no seed or episode, and the ``median_horizon`` in force),
 trajectories.npz (per row, at TRACE_POINTS steps: ``time``, the ``horizon`` in force and the
-``trust`` of every lookahead, NaN where the controller has none), settings.json. One chunk per
-noise setting, strength and seed; an interrupted run resumes.
+``trust`` of every lookahead, NaN where the controller has none; with a network no trust),
+settings.json. One chunk per noise setting, strength and seed (per checkpoint); an interrupted
+run resumes.
 """
+
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -23,10 +39,15 @@ from tqdm import tqdm
 
 import adaptive
 import experiment
+import ltv_system
 import mpc
 import noise_models
 
 # -----------------------------------------------------------------------------------------------
+PREDICTIONS = "noise"  # "noise": NOISE_MODEL's errors on the true data; "network": a trained network's predictions
+# (NETWORK_DIR; --system=ltv; then the noise settings, SEEDS and EPISODES do not apply and must stay at their defaults)
+NETWORK_DIR = "data/nn_prediction"  # with PREDICTIONS "network": a folder of run_ltv_with_nn_predictions.py
+TRAIN_CHECKPOINTS = ()  # with PREDICTIONS "network": the checkpoints of NETWORK_DIR to run (training steps); () all
 SYSTEM = "double-integrator"  # a system of systems/: time-invariant ones run every controller, the paper's "ltv"
 # (time-varying) runs fixed-<k>, best-fixed and averaged
 NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance", "none"; "full" on time-varying systems
@@ -46,10 +67,21 @@ FRESH = False  # True: replace results of other settings in OUT_DIR instead of r
 # -----------------------------------------------------------------------------------------------
 
 _EPISODE_SEED_STEP = 1_000_003  # noise seed of episode e of seed S: S + step * e (a prime, far from the seeds)
+_NOISE_ONLY = ("NOISE_TYPES", "NOISE_MODEL", "NOISE_STRENGTHS", "SEEDS", "EPISODES")  # not read with a network
+_NETWORK_SCRIPT = "run_ltv_with_nn_predictions.py"
 
 
 def validate(s):
     experiment.check_shared(s)
+    experiment.check_choices("PREDICTIONS", s["PREDICTIONS"], ("noise", "network"))
+    if s["PREDICTIONS"] == "network":
+        validate_network(s)
+        return
+    if s["TRAIN_CHECKPOINTS"]:
+        raise experiment.ConfigError("TRAIN_CHECKPOINTS: checkpoints are read with PREDICTIONS 'network' only")
+    if "bootstrap-horizon" in s["CONTROLLERS"]:
+        raise experiment.ConfigError("CONTROLLERS: 'bootstrap-horizon' runs on a network's predictions "
+                                     "(--predictions=network --system=ltv)")
     experiment.check_numbers("EPISODES", s["EPISODES"], 1, integer=True)
     if not s["CONTROLLERS"]:
         raise experiment.ConfigError("CONTROLLERS must not be empty")
@@ -83,6 +115,85 @@ def validate(s):
         if missing:
             raise experiment.ConfigError(f"CONTROLLERS: oracle-statistics needs {' and '.join(missing)} "
                                          f"(SYSTEM {s['SYSTEM']!r}, NOISE_MODEL {s['NOISE_MODEL']!r}); leave it out")
+
+
+def network_command(s):
+    """The command that makes NETWORK_DIR for these settings."""
+    return (f"python {_NETWORK_SCRIPT} --episode_length={s['EPISODE_LENGTH']} --system_seed={s['SYSTEM_SEED']} "
+            f"--variant={s['VARIANT']} --out_dir={s['NETWORK_DIR']}")
+
+
+def network_record(s):
+    """The settings record of NETWORK_DIR, or a ConfigError naming the file and the command that makes it."""
+    path = Path(s["NETWORK_DIR"]) / "settings.json"
+    if not path.is_file():
+        raise experiment.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with `{network_command(s)}`")
+    try:
+        record = experiment.read_settings(s["NETWORK_DIR"])
+        if record["script"] != _NETWORK_SCRIPT:
+            raise ValueError(f"written by {record['script']}")
+        missing = [name for name in ("TRAIN_CHECKPOINTS", "HIDDEN", "EPISODE_LENGTH", "SYSTEM_SEED", "VARIANT")
+                   if name not in record["settings"]]
+        if missing:
+            raise KeyError(f"it lacks {', '.join(missing)}")
+    except (ValueError, KeyError, TypeError) as error:
+        raise experiment.ConfigError(f"NETWORK_DIR: {path} is not a settings record of {_NETWORK_SCRIPT} "
+                                     f"({type(error).__name__}: {error}): make it with `{network_command(s)}`") from None
+    return record
+
+
+def checkpoint_path(s, steps):
+    """The weights of the network after ``steps`` updates in NETWORK_DIR."""
+    return Path(s["NETWORK_DIR"]) / "checkpoints" / f"step_{steps:06d}.pt"
+
+
+def validate_network(s):
+    """The settings of PREDICTIONS "network": the paper's system of NETWORK_DIR, its checkpoints intact."""
+    if s["SYSTEM"] != "ltv":
+        raise experiment.ConfigError(f"SYSTEM: PREDICTIONS 'network' runs on the paper's system the network learned "
+                                     f"(--system=ltv), got {s['SYSTEM']!r}")
+    if s["TERMINAL_COST"] != "myopic":
+        raise experiment.ConfigError(f"TERMINAL_COST: PREDICTIONS 'network' runs the published controller of "
+                                     f"{_NETWORK_SCRIPT} ('myopic'), got {s['TERMINAL_COST']!r}")
+    for name in _NOISE_ONLY:
+        if s[name] != globals()[name]:
+            raise experiment.ConfigError(f"{name}: does not apply with PREDICTIONS 'network' (one episode with the "
+                                         f"network's own errors); leave it at {globals()[name]!r}")
+    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
+    for name in s["CONTROLLERS"]:
+        if name not in adaptive.NETWORK and not name.startswith("fixed-"):
+            raise experiment.ConfigError(f"CONTROLLERS: {name!r} does not run on a network's predictions; these run "
+                                         f"{', '.join(adaptive.NETWORK)} and fixed-<k>")
+    record = network_record(s)
+    trained = record["settings"]
+    for name in ("EPISODE_LENGTH", "SYSTEM_SEED", "VARIANT"):
+        if s[name] != trained[name]:
+            raise experiment.ConfigError(f"{name}: {s[name]!r} is not the {trained[name]!r} the network of "
+                                         f"{s['NETWORK_DIR']} was trained on; give --{name.lower()}={trained[name]!r}")
+    experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"] or (1,), 1, integer=True)
+    unknown = [c for c in s["TRAIN_CHECKPOINTS"] if c not in trained["TRAIN_CHECKPOINTS"]]
+    if unknown:
+        raise experiment.ConfigError(f"TRAIN_CHECKPOINTS: {unknown} are not checkpoints of {s['NETWORK_DIR']} "
+                                     f"({', '.join(map(str, trained['TRAIN_CHECKPOINTS']))})")
+    files = (record.get("results") or {}).get("files", {})
+    for steps in s["TRAIN_CHECKPOINTS"] or trained["TRAIN_CHECKPOINTS"]:
+        path = checkpoint_path(s, steps)
+        if not path.is_file():
+            raise experiment.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with "
+                                         f"`{network_command(s)} --fresh=True`")
+        digest = files.get(str(path.relative_to(s["NETWORK_DIR"])))
+        if digest is not None and experiment.file_digest(path) != digest:
+            raise experiment.ConfigError(f"NETWORK_DIR: {path} does not match the checksum in its settings.json "
+                                         f"(changed since it was written): make it with `{network_command(s)} "
+                                         "--fresh=True`")
+
+
+def with_checkpoints(s):
+    """The settings with TRAIN_CHECKPOINTS () replaced by every checkpoint of NETWORK_DIR (recorded with the results)."""
+    if s["PREDICTIONS"] != "network" or s["TRAIN_CHECKPOINTS"]:
+        return s
+    return dict(s, TRAIN_CHECKPOINTS=tuple(network_record(s)["settings"]["TRAIN_CHECKPOINTS"]))
 
 
 def system_settings(s):
@@ -187,26 +298,56 @@ def time_varying_chunk(s, noise_type, eps):
     return rows, {"time": np.tile(times, (len(rows), 1)), "horizon": np.array(horizons)}
 
 
-def chunk(s, noise_type, eps):
-    """Rows and arrays of every controller, seed and episode of one noise setting and strength."""
-    kind = time_invariant_chunk if not_time_invariant(s) is None else time_varying_chunk
-    rows, arrays = kind(s, noise_type, eps)
+def network_chunk(s, steps):
+    """Rows and traces of the controllers on the predictions of the network after ``steps`` updates."""
+    import nn_prediction
+
+    T = s["EPISODE_LENGTH"]
+    system, opt = experiment.system_and_opt(system_settings(s), T)
+    network = nn_prediction.load_network(checkpoint_path(s, steps), network_record(s)["settings"]["HIDDEN"])
+    base = ltv_system.from_packed(nn_prediction.predicted_data(network, T))
+    names = adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])
+    outcomes = adaptive.network_controllers(base, system, opt, names, s["HORIZONS"], s["TERMINAL_COST"])
+    rows, horizons = [], []
+    times = adaptive.trace_times(T)
+    for name in names:
+        metrics, horizon = outcomes[name]
+        rows.append({"controller": name, "train_steps": steps, "noise_type": "network", "noise_strength": np.nan,
+                     "cost": float(metrics["cost"]), "cost_vs_lqr": np.nan, "opt_cost": opt.cost,
+                     "regret": float(metrics["regret"]), "diverged": bool(metrics["diverged"]),
+                     "median_horizon": float(np.median(horizon))})
+        horizons.append(horizon[times].astype(float))
+    return rows, {"time": np.tile(times, (len(rows), 1)), "horizon": np.array(horizons)}
+
+
+def chunk(s, *key):
+    """Rows and arrays of every controller, seed and episode of one noise setting and strength (of one checkpoint)."""
+    if s["PREDICTIONS"] == "network":
+        rows, arrays = network_chunk(s, *key)
+        model = "network"
+    else:
+        kind = time_invariant_chunk if not_time_invariant(s) is None else time_varying_chunk
+        rows, arrays = kind(s, *key)
+        model = s["NOISE_MODEL"]
     table = experiment.add_columns(pd.DataFrame(rows), episode_length=s["EPISODE_LENGTH"], system=s["SYSTEM"],
-                                   noise_model=s["NOISE_MODEL"], system_seed=s["SYSTEM_SEED"])
+                                   noise_model=model, system_seed=s["SYSTEM_SEED"])
     return table, arrays
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
+    s = with_checkpoints(experiment.configure(globals(), argv, validate))
     started = experiment.now()
-    chunks = {f"{noise_type}_eps_{eps!r}": (noise_type, eps) for noise_type in s["NOISE_TYPES"]
-              for eps in s["NOISE_STRENGTHS"]}
+    if s["PREDICTIONS"] == "network":
+        chunks = {f"train_steps_{steps:06d}": (steps,) for steps in s["TRAIN_CHECKPOINTS"]}
+    else:
+        chunks = {f"{noise_type}_eps_{eps!r}": (noise_type, eps) for noise_type in s["NOISE_TYPES"]
+                  for eps in s["NOISE_STRENGTHS"]}
     with experiment.open_sweep(__file__, s, chunks) as sweep:
-        for key in tqdm(sweep.pending(), desc="noise settings", unit="setting"):
+        for key in tqdm(sweep.pending(), desc="chunks", unit="chunk"):
             table, arrays = chunk(s, *chunks[key])
             sweep.save(key, table, **arrays)
         table = sweep.finish()
-    means = table.groupby("controller", sort=False)[["cost_vs_lqr", "regret"]].mean()
+    means = table.groupby("controller", sort=False)[["cost_vs_lqr", "regret"]].mean()  # over every chunk
     print(means.to_string(float_format=lambda v: f"{v:.6g}"))
     print(experiment.summary(sweep, table, started))
 

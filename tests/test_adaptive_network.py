@@ -1,0 +1,178 @@
+"""Horizons chosen online on a network's predictions: run_adaptive_horizon.py --predictions=network."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import adaptive
+import ltv_system as ls
+import mpc
+import run_adaptive_horizon
+
+ROOT = Path(__file__).resolve().parent.parent
+T, HORIZONS = 20, (3, 10, 20)
+# A small network that learns fast: after 10 updates k = 3 is its best horizon, after 300 k = 20.
+NETWORK = ("--train_checkpoints=10,300", "--hidden=32", f"--episode_length={T}", "--learning_rate=0.01",
+           "--horizons=3,10,20")
+ARGS = ("--predictions=network", "--system=ltv", "--terminal_cost=myopic",
+        "--controllers=fixed,best-fixed,bootstrap-horizon", "--horizons=3,10,20", f"--episode_length={T}",
+        "--system_seed=100")
+
+
+@pytest.fixture(scope="module")
+def network_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("network")
+    subprocess.run([sys.executable, "run_ltv_with_nn_predictions.py", *NETWORK, f"--out_dir={folder}"], cwd=ROOT,
+                   check=True, capture_output=True)
+    return folder
+
+
+def _run(out, network_dir, *args):
+    return subprocess.run([sys.executable, "run_adaptive_horizon.py", *ARGS, f"--network_dir={network_dir}",
+                           f"--out_dir={out}", *args], cwd=ROOT, capture_output=True, text=True)
+
+
+def test_fixed_horizons_are_the_network_runs_and_best_fixed_is_their_least(tmp_path, network_dir):
+    done = _run(tmp_path, network_dir)
+    assert done.returncode == 0, done.stderr
+    table = pd.read_csv(tmp_path / "results.csv")
+    assert len(table) == 5 * 2 and (table["noise_type"] == "network").all() and table["noise_strength"].isna().all()
+    network = pd.read_csv(network_dir / "results.csv").set_index(["train_steps", "horizon"])["regret"]
+    for k in HORIZONS:
+        rows = table[table["controller"] == f"fixed-{k}"].set_index("train_steps")["regret"]
+        for steps in (10, 300):
+            assert rows[steps] == pytest.approx(network[steps, k], rel=1e-9, abs=1e-12)
+    fixed = table[table["controller"].str.startswith("fixed-")].groupby("train_steps")["regret"].min()
+    best = table[table["controller"] == "best-fixed"].set_index("train_steps")
+    np.testing.assert_array_equal(best["regret"], fixed.loc[best.index])
+    assert best["median_horizon"].tolist() == [3.0, 20.0]  # the short horizon with little training
+    assert (table["regret"] > 0).all() and not table["diverged"].any()
+    arrays = np.load(tmp_path / "trajectories.npz", allow_pickle=False)
+    rule = np.flatnonzero(table["controller"] == "bootstrap-horizon")
+    horizon = arrays["horizon"][rule]
+    assert horizon.shape == (2, adaptive.trace_times(T).size) and set(np.unique(horizon)) <= set(HORIZONS)
+    assert (horizon[:, : adaptive.BOOTSTRAP_REFIT] == max(HORIZONS)).all()  # nothing revealed yet
+    np.testing.assert_array_equal(table.loc[rule, "median_horizon"], np.median(horizon, axis=1))
+    settings = json.loads((tmp_path / "settings.json").read_text())["settings"]
+    assert settings["TRAIN_CHECKPOINTS"] == [10, 300]  # () resolved to the network folder's checkpoints
+
+
+def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_dir, monkeypatch):
+    argv = [*ARGS, f"--network_dir={network_dir}", f"--out_dir={tmp_path}/a"]
+    assert _run(tmp_path / "b", network_dir).returncode == 0
+    chunk = run_adaptive_horizon.network_chunk
+
+    def stop_at_the_second(s, steps):
+        if steps == 300:
+            raise KeyboardInterrupt
+        return chunk(s, steps)
+
+    monkeypatch.setattr(run_adaptive_horizon, "network_chunk", stop_at_the_second)
+    with pytest.raises(SystemExit) as stopped:
+        run_adaptive_horizon.main(argv)
+    assert stopped.value.code == 130
+    assert len(list((tmp_path / "a" / "chunks").glob("*.json"))) == 2  # sweep.json and the first chunk's manifest
+    monkeypatch.setattr(run_adaptive_horizon, "network_chunk", chunk)
+    resumed = subprocess.run([sys.executable, "run_adaptive_horizon.py", *argv], cwd=ROOT, capture_output=True,
+                             text=True)
+    assert resumed.returncode == 0 and "resuming: 1 of 2 chunks" in resumed.stdout, resumed.stderr
+    for name in ("results.csv", "trajectories.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def _predicted(system, scale=0.3):
+    """Predicted data: the truth with a smooth error on every entry the network predicts (and clipped)."""
+    truth = ls.step_data(system)
+    t = np.arange(system.T)[:, None]
+    return truth + scale * np.sin(0.3 * t + np.arange(truth.shape[1])[None, :]) * (truth != 0)
+
+
+def _horizons(base, system, horizons=(1, 3, 8, 30), refit=5):
+    K, kff = adaptive.horizon_gains(base, system, horizons)
+    return adaptive.bootstrap_horizons(base, system, horizons, K, kff, refit=refit)
+
+
+def test_the_rule_reads_no_future_data():
+    system = ls.make_system(30, 100, "published")
+    base = _predicted(system)
+    chosen = _horizons(base, system)
+    assert len(set(chosen[5:])) > 1 or chosen[5] != 30  # it does choose: the test below can fail
+    rng = np.random.default_rng(0)
+    for t in (5, 12, 20, 29):
+        data = ls.step_data(system)
+        data[t:] += 0.5 * rng.standard_normal(data[t:].shape) * (data[t:] != 0)
+        changed = ls.from_step_data(ls._clip(data, system.layout), system.layout, system.variant, system.system_seed)
+        np.testing.assert_array_equal(_horizons(base, changed)[: t + 1], chosen[: t + 1])
+    past = ls.step_data(system)
+    past[:10] += 0.5 * rng.standard_normal(past[:10].shape) * (past[:10] != 0)
+    changed = ls.from_step_data(ls._clip(past, system.layout), system.layout, system.variant, system.system_seed)
+    assert not np.array_equal(_horizons(base, changed), chosen)  # what was revealed does matter
+
+
+def test_the_rule_is_deterministic_and_with_exact_predictions_keeps_the_longest_horizon():
+    system = ls.make_system(30, 100, "published")
+    base = _predicted(system)
+    np.testing.assert_array_equal(_horizons(base, system), _horizons(base.copy(), system))
+    assert (_horizons(ls.step_data(system), system) == 30).all()  # k = T with the truth is OPT: regret 0
+
+
+def test_the_applied_gains_are_those_of_the_horizon_in_force():
+    system = ls.make_system(12, 100, "published")
+    opt = mpc.solve_opt(system)
+    base, horizons = _predicted(system), (2, 5, 12)
+    K, kff = adaptive.horizon_gains(base, system, horizons)
+    horizon = np.array([12] * 4 + [2] * 4 + [5] * 4)
+    K_t, kff_t = adaptive.scheduled_gains(horizons, K, kff, horizon)
+    for t, k in enumerate(horizon):
+        K_k, kff_k = mpc.window_gains(ls.Predictions(base=base, k=int(k), layout=system.layout), system.variant)
+        np.testing.assert_array_equal(K_t[t], K_k[t])
+        np.testing.assert_array_equal(kff_t[t], kff_k[t])
+    fixed = adaptive.gains_metrics(system, opt, K, kff)
+    for i, k in enumerate(horizons):
+        rollout = mpc.run_mpc(system, ls.Predictions(base=base, k=k, layout=system.layout))
+        assert fixed["regret"][i] == pytest.approx(mpc.evaluate(system, opt, rollout)["regret"], rel=1e-12)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--system=double-integrator",), "SYSTEM: PREDICTIONS 'network' runs on the paper's system"),
+    ((f"--episode_length={T + 1}",), f"EPISODE_LENGTH: {T + 1} is not the {T} the network"),
+    (("--system_seed=3",), "SYSTEM_SEED: 3 is not the 100 the network"),
+    (("--variant=paper-text",), "VARIANT: 'paper-text' is not the 'published' the network"),
+    (("--terminal_cost=dare",), "TERMINAL_COST: PREDICTIONS 'network' runs the published controller"),
+    (("--noise_strengths=0.1",), "NOISE_STRENGTHS: does not apply with PREDICTIONS 'network'"),
+    (("--seeds=1,2",), "SEEDS: does not apply with PREDICTIONS 'network'"),
+    (("--controllers=averaged",), "CONTROLLERS: 'averaged' does not run on a network's predictions"),
+    (("--train_checkpoints=20",), "TRAIN_CHECKPOINTS: [20] are not checkpoints of"),
+    (("--predictions=oracle",), "PREDICTIONS: 'oracle' is not one of"),
+])
+def test_bad_network_settings_are_refused_in_one_line(tmp_path, network_dir, args, message):
+    done = _run(tmp_path, network_dir, *args)
+    assert done.returncode == 2
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_a_missing_network_folder_or_checkpoint_is_named_with_the_command_that_makes_it(tmp_path, network_dir):
+    done = _run(tmp_path / "a", tmp_path / "none")
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert f"{tmp_path}/none/settings.json does not exist: make it with `python run_ltv_with_nn_predictions.py " \
+           f"--episode_length={T} --system_seed=100 --variant=published --out_dir={tmp_path}/none`" in done.stderr
+    copy = tmp_path / "copy"
+    subprocess.run(["cp", "-r", str(network_dir), str(copy)], check=True)
+    (copy / "checkpoints" / "step_000300.pt").unlink()
+    done = _run(tmp_path / "b", copy)
+    assert done.returncode == 2 and "step_000300.pt does not exist: make it with" in done.stderr, done.stderr
+    (copy / "checkpoints" / "step_000010.pt").write_bytes(b"not a network")
+    done = _run(tmp_path / "c", copy, "--train_checkpoints=10")
+    assert done.returncode == 2 and "step_000010.pt does not match the checksum" in done.stderr, done.stderr
+
+
+def test_the_rule_is_refused_on_noisy_predictions(tmp_path):
+    done = subprocess.run([sys.executable, "run_adaptive_horizon.py", "--controllers=bootstrap-horizon",
+                           f"--out_dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 2 and "CONTROLLERS: 'bootstrap-horizon' runs on a network's predictions" in done.stderr
