@@ -10,7 +10,7 @@
     python make_docs.py --figure_dir=/tmp/fig --docs_dir=/tmp/docs
 
 Reads PARAM_NOISE_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
-results.csv of ADAPTIVE_DIRS; writes
+results.csv of ADAPTIVE_DIRS, PAPER_SYSTEM_DIRS and NETWORK_ADAPTIVE_DIR (the last two if present); writes
 DOCS_DIR/figures/<name>.png.
 """
 
@@ -24,7 +24,8 @@ import experiment
 
 # -----------------------------------------------------------------------------------------------
 FIGURES = ("regret_heatmap_disturbance_regret", "regret_curve_disturbance_regret", "per_step_error",
-           "best_horizon_map", "adaptive_horizon_costs", "adaptive_horizon_paper_system")  # the figures the README shows
+           "best_horizon_map", "adaptive_horizon_costs", "adaptive_horizon_paper_system",
+           "adaptive_horizon_network")  # the figures the README shows
 FIGURE_DIR = "figures"  # where the plot scripts drew them
 DOCS_DIR = "docs"  # the documentation folder
 WIDTH = 1000  # largest width of a documentation figure, pixels
@@ -33,6 +34,8 @@ BEST_HORIZON_DIR = "data/best_horizon"  # written by run_best_horizon.py
 BEST_HORIZON_STRENGTHS = (0.001, 0.01, 0.1, 0.316, 1.0)  # the rows of the best-horizon table
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
 PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # `make adaptive`; checked
+# when present
+NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with the network's predictions; checked
 # when present
 # -----------------------------------------------------------------------------------------------
 
@@ -99,6 +102,22 @@ def paper_system_table(table, strengths):
     return rows
 
 
+def network_table(table):
+    """The rows of the network table (docs/results.md): per checkpoint, best-fixed, k = 100, k = 10 and the rule."""
+    def regret(row):
+        return f"{row['regret']:.4g}" + (" (diverged)" if row["diverged"] else "")
+
+    rows = []
+    for steps, at in table.groupby("train_steps"):
+        at = at.set_index("controller")
+        best, rule = at.loc["best-fixed"], at.loc["bootstrap-horizon"]
+        cells = [f"{steps:,}", f"{best['median_horizon']:.0f}", regret(best), regret(at.loc["fixed-100"]),
+                 regret(at.loc["fixed-10"]), regret(rule), f"{rule['median_horizon']:g}",
+                 f"{rule['regret'] / best['regret']:.3g}"]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
 def copy_figures(s):
     target = Path(s["DOCS_DIR"]) / "figures"
     missing = [name for name in s["FIGURES"] if not (Path(s["FIGURE_DIR"]) / f"{name}.png").is_file()]
@@ -137,6 +156,13 @@ def main(argv=None):
                                       "run_adaptive_horizon.py")
         tables.append(("results.md", f"the paper's system, {folder}",
                        paper_system_table(table, s["BEST_HORIZON_STRENGTHS"])))
+    path = Path(s["NETWORK_ADAPTIVE_DIR"]) / "results.csv"
+    if path.is_file():
+        table = experiment.read_table(path, ("controller", "train_steps", "regret", "diverged", "median_horizon"),
+                                      "run_adaptive_horizon.py")
+        tables.append(("results.md", "the network's predictions", network_table(table)))
+    else:
+        print(f"skipping {path}: it does not exist (`make adaptive` makes it)")
     copy_figures(s)
     stale = 0
     for page, name, lines in tables:

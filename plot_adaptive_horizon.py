@@ -13,14 +13,21 @@ model), for the first noise setting and strength of each:
   1..T), the seed-mean regret of the best fixed horizon in hindsight (per seed) and of the rule
   "averaged" against eps, one panel per noise setting, one line style per folder's noise model.
 
+- ``adaptive_horizon_network``: from NETWORK_DIR (the paper's system with the predictions of the
+  trained network, one episode per checkpoint), the regret of the best fixed horizon in
+  hindsight, of k = 10, of the largest horizon and of the rule "bootstrap-horizon" against the
+  training steps (diverged episodes drawn as red crosses), and below, the best fixed horizon and
+  the rule's median horizon in force (band: the horizons it played between the 10th and 90th
+  percentile of the steps).
+
 The best horizon of every error level of the paper's system (k*(eps), measured and predicted by
 the bound) is plot_best_horizon.py's.
 
     python plot_adaptive_horizon.py
     python plot_adaptive_horizon.py --adaptive_dirs=/tmp/a,/tmp/b --figure_dir=/tmp/fig
 
-Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png, adaptive_horizon_paper_system.png
-(and .pdf).
+Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png, adaptive_horizon_paper_system.png,
+adaptive_horizon_network.png (and .pdf).
 """
 
 from pathlib import Path
@@ -29,17 +36,20 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import experiment
+import mpc
 import plotting
 
 # -----------------------------------------------------------------------------------------------
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
 PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # the same on --system=ltv
 # (`make adaptive`); optional
+NETWORK_DIR = "data/adaptive_horizon_network"  # the same with a network's predictions (`make adaptive`); optional
 FIGURE_DIR = "figures"  # output folder for the figures
 # -----------------------------------------------------------------------------------------------
 
 _COLUMNS = ("controller", "system", "noise_type", "noise_model", "noise_strength", "seed", "episode",
             "episode_length", "cost", "cost_vs_lqr", "regret", "diverged")
+_NETWORK_COLUMNS = ("controller", "train_steps", "regret", "diverged", "median_horizon", "episode_length")
 _PUBLISHED = {"baps": "C0", "gaps": "C1", "gaps-final": "C2", "self-tuning-lambda": "C4"}
 _OWN = {"plugin-horizon": "C3", "least-squares": "C5"}
 
@@ -155,6 +165,55 @@ def plot_paper_system(tables, figure_dir):
     plotting.save(fig, figure_dir, "adaptive_horizon_paper_system")
 
 
+def plot_network(folder, table, figure_dir):
+    """Regret against the training steps of the network: best-fixed, k = 10, the largest k, the rule."""
+    arrays = experiment.read_arrays(folder, ("horizon",), len(table), "run_adaptive_horizon.py")
+    largest = max(int(name[len("fixed-"):]) for name in table["controller"] if name.startswith("fixed-"))
+    lines = [("best-fixed", "best fixed horizon in hindsight", {"color": "black", "lw": 1.2}),
+             ("fixed-10", "k = 10", {"color": "grey", "lw": 0.8}),
+             (f"fixed-{largest}", f"k = {largest}", {"color": "grey", "lw": 0.8, "linestyle": "--"}),
+             ("bootstrap-horizon", "bootstrap-horizon (own rule)", {"color": _OWN["plugin-horizon"], "lw": 2.5})]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), sharex=True, gridspec_kw={"height_ratios": (3, 2)})
+    finite = table.loc[~table["diverged"], "regret"]
+    ceiling = 10 ** np.ceil(np.log10(finite.max()) + 0.5)  # diverged episodes are drawn here, not at their regret
+    labelled = False
+    for name, label, style in lines:
+        rows = table[table["controller"] == name].sort_values("train_steps")
+        if not len(rows):
+            continue
+        plotting.log_curve(top, rows["train_steps"], rows["regret"].where(~rows["diverged"]), label=label, **style)
+        bad = rows[rows["diverged"]]
+        if len(bad):
+            top.plot(bad["train_steps"], np.full(len(bad), ceiling), linestyle="none", marker="x", markersize=9,
+                     color=style["color"], markeredgewidth=2,
+                     label=f"diverged (cost > {mpc.DIVERGENCE_FACTOR:g} x OPT's; its line's colour), drawn at {ceiling:g}"
+                     if not labelled else None)
+            labelled = True
+    top.set_xscale("log")
+    top.set_ylabel("regret (one episode, T = {})".format(int(table["episode_length"].iloc[0])))
+    top.grid(True, which="both", alpha=0.3)
+    top.legend(fontsize=7)
+    best = table[table["controller"] == "best-fixed"].sort_values("train_steps")
+    bottom.plot(best["train_steps"], best["median_horizon"], color="black", marker="o", markersize=3,
+                label="best fixed horizon")
+    rule = table.index[table["controller"] == "bootstrap-horizon"]
+    if len(rule):
+        order = np.argsort(table.loc[rule, "train_steps"].to_numpy())
+        steps = table.loc[rule, "train_steps"].to_numpy()[order]
+        played = arrays["horizon"][rule][order]
+        bottom.plot(steps, np.median(played, axis=1), color=_OWN["plugin-horizon"], lw=2.5, marker="o",
+                    markersize=3, label="bootstrap-horizon: median horizon in force")
+        bottom.fill_between(steps, np.percentile(played, 10, axis=1), np.percentile(played, 90, axis=1),
+                            color=_OWN["plugin-horizon"], alpha=0.2, label="its 10th-90th percentile over the steps")
+    bottom.set_xlabel("training steps of the network (Adam updates)")
+    bottom.set_ylabel("horizon k (steps)")
+    bottom.grid(True, which="both", alpha=0.3)
+    bottom.legend(fontsize=7)
+    fig.suptitle("The paper's system with the network's predictions: horizons chosen online", fontsize=10)
+    fig.tight_layout()
+    plotting.save(fig, figure_dir, "adaptive_horizon_network")
+
+
 def main(argv=None):
     s = experiment.configure(globals(), argv)
     tables = []
@@ -171,6 +230,11 @@ def main(argv=None):
              for folder in s["PAPER_SYSTEM_DIRS"]]
     if any(table is not None for table in paper):
         plot_paper_system([table for table in paper if table is not None], s["FIGURE_DIR"])
+    network = experiment.read_table_if_present(
+        Path(s["NETWORK_DIR"]) / "results.csv", _NETWORK_COLUMNS,
+        experiment.makefile_command("run_adaptive_horizon.py", s["NETWORK_DIR"], "adaptive"))
+    if network is not None:
+        plot_network(s["NETWORK_DIR"], network, s["FIGURE_DIR"])
 
 
 if __name__ == "__main__":

@@ -383,7 +383,8 @@ def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refu
                  "--episode_length=10", "--noise_strengths=0.01,0.1", "--seeds=200,201")
     assert paper.returncode == 0, paper.stderr
     plot = [sys.executable, "plot_adaptive_horizon.py", f"--adaptive_dirs={tmp_path}/T300,{tmp_path}/T900",
-            f"--paper_system_dirs={tmp_path}/ltv,{tmp_path}/absent", f"--figure_dir={tmp_path}/fig"]
+            f"--paper_system_dirs={tmp_path}/ltv,{tmp_path}/absent", f"--network_dir={tmp_path}/absent",
+            f"--figure_dir={tmp_path}/fig"]
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert f"skipping {tmp_path}/absent/results.csv" in done.stdout
@@ -393,7 +394,7 @@ def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refu
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "trajectories.npz does not match the checksum" in done.stderr
     missing = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/none", f"--paper_system_dirs={tmp_path}/none",
-                                          f"--figure_dir={tmp_path}/fig"],
+                                          f"--network_dir={tmp_path}/none", f"--figure_dir={tmp_path}/fig"],
                              cwd=ROOT, capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
 

@@ -62,6 +62,21 @@ def test_fixed_horizons_are_the_network_runs_and_best_fixed_is_their_least(tmp_p
     assert settings["TRAIN_CHECKPOINTS"] == [10, 300]  # () resolved to the network folder's checkpoints
 
 
+def test_the_figure_is_drawn_from_the_folder(tmp_path, network_dir):
+    assert _run(tmp_path / "a", network_dir).returncode == 0
+    benchmark = tmp_path / "T300"  # the figures of the GAPS/BAPS benchmark need one folder
+    assert subprocess.run([sys.executable, "run_adaptive_horizon.py", "--episode_length=300",
+                           f"--out_dir={benchmark}"], cwd=ROOT, capture_output=True).returncode == 0
+    plot = [sys.executable, "plot_adaptive_horizon.py", f"--adaptive_dirs={benchmark}",
+            f"--paper_system_dirs={tmp_path}/none", f"--network_dir={tmp_path}/a", f"--figure_dir={tmp_path}/fig"]
+    done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "fig" / "adaptive_horizon_network.png").is_file()
+    (tmp_path / "a" / "results.csv").write_text("controller\n")
+    done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 2 and "results.csv does not match the checksum" in done.stderr, done.stderr
+
+
 def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_dir, monkeypatch):
     argv = [*ARGS, f"--network_dir={network_dir}", f"--out_dir={tmp_path}/a"]
     assert _run(tmp_path / "b", network_dir).returncode == 0

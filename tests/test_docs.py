@@ -63,3 +63,10 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     paper = pd.DataFrame({"controller": ["best-fixed", "averaged"] * 2, "noise_type": ["disturbance"] * 2 + ["full"] * 2,
                           "noise_strength": 0.1, "regret": [0.066744, 0.0064252, 3.3054, 0.053439]})
     assert make_docs.paper_system_table(paper, (0.1,)) == ["| 0.1 | 0.06674 | 0.006425 | 0.096 | 3.305 | 0.05344 | 0.016 |"]
+    network = pd.DataFrame({"controller": ["fixed-10", "fixed-100", "best-fixed", "bootstrap-horizon"],
+                            "train_steps": 1000, "regret": [40.2012, 0.706875, 0.689607, 1.07952],
+                            "diverged": [False, False, False, False], "median_horizon": [10.0, 100.0, 60.0, 52.5]})
+    assert make_docs.network_table(network) == ["| 1,000 | 60 | 0.6896 | 0.7069 | 40.2 | 1.08 | 52.5 | 1.57 |"]
+    diverged = network.assign(diverged=[False, True, False, True], regret=[731.88, 2.599e11, 494.24, 8.155e10])
+    assert make_docs.network_table(diverged)[0].startswith("| 1,000 | 60 | 494.2 | 2.599e+11 (diverged) | 731.9 | "
+                                                           "8.155e+10 (diverged) |")
