@@ -679,9 +679,10 @@ def bootstrap_horizons(base, system, horizons, K, kff, refit=None, surrogates=No
     from ``numpy.random.default_rng((seed, t))``; the errors' correlation over time is kept, and
     clipping keeps Q, R and Qf positive). Every horizon's gains run on every surrogate (the gains do
     not depend on the true data), and the horizon of least mean surrogate regret (a diverged
-    surrogate counts as infinite; all diverged: the shortest; ties: the first of ``horizons``) is in force until the next choice.
-    The rule reads neither the data of steps ``>= t`` nor any error level. The horizons do not
-    depend on the state, so the applied gains ``K_{k_t}[t]`` are known before the episode runs.
+    surrogate counts as infinite; all diverged: the shortest; ties: the first of ``horizons``) is
+    in force until the next choice. The rule reads neither the data of steps ``>= t`` nor any
+    error level. The horizons do not depend on the state, so the applied gains ``K_{k_t}[t]`` are
+    known before the episode runs.
     """
     refit = BOOTSTRAP_REFIT if refit is None else refit
     surrogates = BOOTSTRAP_SURROGATES if surrogates is None else surrogates
@@ -733,7 +734,7 @@ def network_controllers(base, system, opt, names, horizons, terminal_cost="myopi
     return out
 
 
-NETWORK = ("fixed", "best-fixed", "bootstrap-horizon")  # the controllers of a network's predictions (run_adaptive_horizon)
+NETWORK = ("fixed", "best-fixed", "bootstrap-horizon")  # the controllers of a network's predictions
 
 
 DERIVED = ("best-fixed", "gaps-final")  # rows computed from other controllers' episodes (run_seed)

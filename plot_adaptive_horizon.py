@@ -186,7 +186,8 @@ def plot_network(folder, table, figure_dir):
         if len(bad):
             top.plot(bad["train_steps"], np.full(len(bad), ceiling), linestyle="none", marker="x", markersize=9,
                      color=style["color"], markeredgewidth=2,
-                     label=f"diverged (cost > {mpc.DIVERGENCE_FACTOR:g} x OPT's; its line's colour), drawn at {ceiling:g}"
+                     label=f"diverged (cost > {mpc.DIVERGENCE_FACTOR:g} x OPT's; its line's colour), "
+                           f"drawn at {ceiling:g}"
                      if not labelled else None)
             labelled = True
     top.set_xscale("log")

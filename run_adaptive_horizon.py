@@ -138,7 +138,8 @@ def network_record(s):
             raise KeyError(f"it lacks {', '.join(missing)}")
     except (ValueError, KeyError, TypeError) as error:
         raise experiment.ConfigError(f"NETWORK_DIR: {path} is not a settings record of {_NETWORK_SCRIPT} "
-                                     f"({type(error).__name__}: {error}): make it with `{network_command(s)}`") from None
+                                     f"({type(error).__name__}: {error}): make it with "
+                                     f"`{network_command(s)}`") from None
     return record
 
 
@@ -190,7 +191,7 @@ def validate_network(s):
 
 
 def with_checkpoints(s):
-    """The settings with TRAIN_CHECKPOINTS () replaced by every checkpoint of NETWORK_DIR (recorded with the results)."""
+    """The settings with TRAIN_CHECKPOINTS () replaced by every checkpoint of NETWORK_DIR (recorded in settings.json)."""
     if s["PREDICTIONS"] != "network" or s["TRAIN_CHECKPOINTS"]:
         return s
     return dict(s, TRAIN_CHECKPOINTS=tuple(network_record(s)["settings"]["TRAIN_CHECKPOINTS"]))
