@@ -172,7 +172,8 @@ def validate_network(s):
         if s[name] != trained[name]:
             raise experiment.ConfigError(f"{name}: {s[name]!r} is not the {trained[name]!r} the network of "
                                          f"{s['NETWORK_DIR']} was trained on; give --{name.lower()}={trained[name]!r}")
-    experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"] or (1,), 1, integer=True)
+    if s["TRAIN_CHECKPOINTS"]:  # () stands for every checkpoint of NETWORK_DIR
+        experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
     unknown = [c for c in s["TRAIN_CHECKPOINTS"] if c not in trained["TRAIN_CHECKPOINTS"]]
     if unknown:
         raise experiment.ConfigError(f"TRAIN_CHECKPOINTS: {unknown} are not checkpoints of {s['NETWORK_DIR']} "
