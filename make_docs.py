@@ -9,7 +9,7 @@
     python make_docs.py
     python make_docs.py --figure_dir=/tmp/fig --docs_dir=/tmp/docs
 
-Reads PARAM_NOISE_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
+Reads PARAM_NOISE_DIR/results.csv, NN_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
 results.csv of ADAPTIVE_DIRS, PAPER_SYSTEM_DIRS and NETWORK_ADAPTIVE_DIR (the last two if present); writes
 DOCS_DIR/figures/<name>.png.
 """
@@ -30,6 +30,9 @@ FIGURE_DIR = "figures"  # where the plot scripts drew them
 DOCS_DIR = "docs"  # the documentation folder
 WIDTH = 1000  # largest width of a documentation figure, pixels
 PARAM_NOISE_DIR = "data/param_noise"  # written by run_ltv_with_param_noise.py
+NN_DIR = "data/nn_prediction"  # written by run_ltv_with_nn_predictions.py
+NN_CHECKPOINTS = (10, 500, 1000, 5000, 50000)  # the rows of the network experiment's table
+NN_HORIZONS = (10, 20, 30, 50, 100)  # its columns
 BEST_HORIZON_DIR = "data/best_horizon"  # written by run_best_horizon.py
 BEST_HORIZON_STRENGTHS = (0.001, 0.01, 0.1, 0.316, 1.0)  # the rows of the best-horizon table
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
@@ -51,6 +54,26 @@ def published_table(table):
     """The row of no-error regrets by horizon (docs/results.md), from the grid's results."""
     clean = table[table["noise_strength"] == 0.0].groupby("horizon")["regret"].mean()
     return ["| regret | " + " | ".join(f"{r:.4g}" for r in clean.to_numpy()) + " |"]
+
+
+def _three_digits(v):
+    """A regret as the network table prints it: three significant digits, thousands separated, 1.02e7 above 1e5."""
+    if v >= 1e5:
+        mantissa, exponent = f"{v:.2e}".split("e")
+        return f"{mantissa}e{int(exponent)}"
+    return f"{float(f'{v:.3g}'):,.0f}" if v >= 1000 else f"{v:#.3g}".rstrip(".")
+
+
+def network_experiment_table(table, checkpoints, horizons):
+    """The rows of the network experiment's regret table (docs/results.md): regret by training steps and
+    horizon, "(diverged)" where the episode diverged, and the network's MAE."""
+    rows = []
+    for steps in checkpoints:
+        at = table[table["train_steps"] == steps].set_index("horizon")
+        cells = [_three_digits(at.loc[k, "regret"]) + (" (diverged)" if at.loc[k, "diverged"] else "")
+                 for k in horizons]
+        rows.append(f"| {steps:,} | " + " | ".join(cells) + f" | {at['mae'].iloc[0]:#.3g} |")
+    return rows
 
 
 def best_horizon_table(best, opt_cost, strengths):
@@ -143,8 +166,12 @@ def main(argv=None):
                                   "regret_at_k_star"), "run_best_horizon.py")
     adaptive = [experiment.read_table(Path(folder) / "results.csv", ("controller", "cost_vs_lqr"),
                                       "run_adaptive_horizon.py") for folder in s["ADAPTIVE_DIRS"]]
+    network = experiment.read_table(Path(s["NN_DIR"]) / "results.csv",
+                                    ("train_steps", "horizon", "regret", "diverged", "mae"),
+                                    "run_ltv_with_nn_predictions.py")
     opt_cost = float(grid["opt_cost"].iloc[0])
     tables = [("results.md", "no-error regrets", published_table(grid)),
+              ("results.md", "network regrets", network_experiment_table(network, s["NN_CHECKPOINTS"], s["NN_HORIZONS"])),
               ("results.md", "best horizons", best_horizon_table(best, opt_cost, s["BEST_HORIZON_STRENGTHS"])),
               ("results.md", "adaptive controllers", adaptive_table(adaptive))]
     for folder in s["PAPER_SYSTEM_DIRS"]:

@@ -70,3 +70,9 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     diverged = network.assign(diverged=[False, True, False, True], regret=[731.88, 2.599e11, 494.24, 8.155e10])
     assert make_docs.network_table(diverged)[0].startswith("| 1,000 | 60 | 494.2 | 2.599e+11 (diverged) | 731.9 | "
                                                            "8.155e+10 (diverged) |")
+    experiment_rows = pd.DataFrame({"train_steps": [10, 10, 50000, 50000], "horizon": [10, 50, 10, 50],
+                                    "regret": [731.88, 1.019e7, 36.9878, 0.076079], "diverged": [False, True, False, False],
+                                    "mae": [0.58045, 0.58045, 0.010612, 0.010612]})
+    assert make_docs.network_experiment_table(experiment_rows, (10, 50000), (10, 50)) == [
+        "| 10 | 732 | 1.02e7 (diverged) | 0.580 |", "| 50,000 | 37.0 | 0.0761 | 0.0106 |"]
+    assert make_docs._three_digits(3078.2) == "3,080" and make_docs._three_digits(29244.7) == "29,200"
