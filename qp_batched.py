@@ -60,7 +60,8 @@ STEP_TOLERANCE = 1e-9  # optimal: the last Newton step of the inputs below this
 STALL_STEP = 1e-7  # optimal too: at the floor, a step that does not shrink and is below this (rounding noise)
 MU_FLOOR = 1e-11  # the centring target is at least this: s z does not collapse below rounding
 LOOSE_TOLERANCE = 1e-6  # inaccurate (applied, counted) below this after MAX_ITERATIONS, failed above
-MAX_ITERATIONS = 60  # interior-point iterations per solve
+MAX_ITERATIONS = 100  # interior-point iterations per solve (60 left one window of the pendulum curve study, T = k = 200,
+# all data at eps = 1, unsolved: it needs 68)
 TAU = 0.995  # fraction of the distance to the boundary a step may go
 LINE_SEARCH_HALVINGS = 20  # nonlinear windows: at most this many halvings of a step
 ARMIJO = 1e-4  # nonlinear windows: the fraction of the predicted decrease of the merit a step must achieve
