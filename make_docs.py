@@ -36,7 +36,8 @@ NN_HORIZONS = (10, 20, 30, 50, 100)  # its columns
 BEST_HORIZON_DIR = "data/best_horizon"  # written by run_best_horizon.py
 BEST_HORIZON_STRENGTHS = (0.001, 0.01, 0.1, 0.316, 1.0)  # the rows of the best-horizon table
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
-PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # `make adaptive`; checked
+PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime", "data/adaptive_horizon_ltv_growing",
+                     "data/adaptive_horizon_ltv_decaying", "data/adaptive_horizon_ltv_cumulative")  # `make adaptive`; checked
 # when present
 NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with the network's predictions; checked
 # when present
@@ -115,10 +116,13 @@ def paper_system_table(table, strengths):
     for eps in strengths:
         cells = [f"{eps:g}"]
         for setting in ("disturbance", "full"):
+            if setting not in set(table["noise_type"]):  # a noise model without this setting (cumulative: disturbance)
+                cells += ["", "", ""]
+                continue
             at = {name: mean.get((setting, s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
                   for name in ("best-fixed", "averaged")}
             if any(value is None for value in at.values()) or not at:
-                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of both settings "
+                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of every setting "
                                              "in the paper-system folders")
             cells += [f"{at['best-fixed']:.4g}", f"{at['averaged']:.4g}", f"{at['averaged'] / at['best-fixed']:.2g}"]
         rows.append("| " + " | ".join(cells) + " |")
