@@ -47,7 +47,6 @@ import numpy as np
 from tqdm import tqdm
 
 import ltv_system
-import qp_batched
 from ltv_system import discretize
 
 BACKENDS = ("riccati", "cvxpy", "dpp", "batched")
@@ -309,6 +308,8 @@ def solve_opt(system, u_max=np.inf, x_max=np.inf, solver="cvxpy"):
         if solver not in OPT_SOLVERS:
             raise ValueError(f"solver must be one of {OPT_SOLVERS}, got {solver!r}")
         if solver == "batched":
+            import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
+
             x, u, status = qp_batched.solve_episode(system, u_max, x_max)
         else:
             layout = system.layout
@@ -396,6 +397,8 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
             x, u = _rollout_gains(system, *window_gains(predictions, system.variant, terminal_cost, opt))
         elif backend == "batched":
             terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
+            import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
+
             x, u, inaccurate, failed = qp_batched.rollout(system, predictions, terminal, u_max, x_max, progress)
         else:
             terminal = terminal_values(predictions, system.variant, terminal_cost, opt)

@@ -212,13 +212,15 @@ class NlpWindow:
 def solve_opt(system, gamma, u_max=np.inf, nonlinearity="coupled"):
     """OPT of the nonlinear system: the full-horizon program with the true data, started from the
     optimum of the system linearized at x = 0 (the Riccati solution, or the constrained one with
-    ``u_max``, by ``qp_batched``: a start, so the faster solver; IPOPT's optimum is the same)."""
+    ``u_max``, by ``qp_batched``: a start, so the faster solver; IPOPT's optimum is the same), or from
+    zero where the linearized problem has no finite solution."""
     linear = mpc.solve_opt(linearized(system, gamma, nonlinearity), u_max=u_max, solver="batched")
+    start = (linear.x, linear.u) if np.all(np.isfinite(linear.x)) and np.all(np.isfinite(linear.u)) else None
     n, m = system.layout.n, system.layout.m
     window = NlpWindow(system.T, system.variant, u_max, nonlinearity, n, m)
     end = (system.Q[-1], -system.Q[-1] @ system.xbar[-1])
     _, u, status = window.solve(system.layout.fields(ltv_system.step_data(system)), per_step(gamma, system.T),
-                                np.zeros(n), end, initial=(linear.x, linear.u))
+                                np.zeros(n), end, initial=start)
     x = np.zeros((system.T + 1, n))
     for t in range(system.T):
         x[t + 1] = step(system, gamma, t, x[t], u[t], nonlinearity)

@@ -6,7 +6,8 @@ is a handful of products of matrices of two to four rows. As numpy calls over th
 costs microseconds of call overhead for nanoseconds of arithmetic, so the solver's time grew with
 the window length, not with the work. These loops are compiled by numba (``cache=True``: the
 machine code is kept in ``__pycache__`` for the next process) and run over the batch inside one
-call. ``benchmark.py`` measures the batched grids and curves with them; the solver's results are
+call; with numpy's error model, so that a zero pivot gives inf or NaN (a failed window, counted)
+as numpy would, not Python's ZeroDivisionError. ``benchmark.py`` measures the batched grids and curves with them; the solver's results are
 tested against DPP/CVXPY and IPOPT (tests/test_batched.py) and the rollout against the numpy
 one of a general drift.
 
@@ -18,7 +19,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _invert(H, out, work):
     """``out = H^-1`` for a small ``H [m, m]`` by Gauss-Jordan elimination with partial pivoting
     (``work [m, m]`` is overwritten)."""
@@ -48,7 +49,7 @@ def _invert(H, out, work):
                     out[i, c] -= f * out[col, c]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def factor(AB, R, Q, P_end, Hinv, K, Acl):
     """Backward Riccati sweep of every window: ``H_j^-1``, ``K_j = H_j^-1 Bd_j' P_{j+1} Ad_j`` and
     ``Acl_j = Ad_j - Bd_j K_j``.
@@ -111,7 +112,7 @@ def factor(AB, R, Q, P_end, Hinv, K, Acl):
                         P[i, c] = s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def solve(Hinv, K, Acl, Bd, q, r, dx, du):
     """The Newton step of every window for linear terms ``q [n+1, B, nx]`` (``q[0]`` unused) and
     ``r [n, B, m]``, with the factors of :func:`factor`.
@@ -167,7 +168,7 @@ def solve(Hinv, K, Acl, Bd, q, r, dx, du):
                 dx[j + 1, b, i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rollout(Ad, Bd, c, x0, u, g, source, mask, x):
     """States of the inputs ``u [n, B, m]`` from ``x0 [B, nx]``: ``x_{j+1} = Ad_j x_j + Bd_j u_j + c_j
     + g_j phi(x_j)`` with the sine drift ``phi(x)_i = mask_i sin(x_{source_i})`` (gains ``g [n, B]``;
@@ -192,7 +193,7 @@ def rollout(Ad, Bd, c, x0, u, g, source, mask, x):
 # Entries without a bound have mask 0 (s = 1, z = 0) and take no part; per-window values are [B].
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_linear(v, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr_lo, out):
     """The bounds' term of the Newton step's linear cost, with the slack residuals ``r+ = v + s+ - b``,
     ``r- = -v + s- - b``: ``(t - corr+ + z+ r+) / s+ - (t - corr- + z- r-) / s-``, ``t = target`` of the
@@ -209,7 +210,7 @@ def box_linear(v, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr_lo, out
                                 - (t - corr_lo[j, w, i] + z_lo[j, w, i] * r_lo) / s_lo[j, w, i])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_directions(v, dv, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr_lo,
                    ds_up, ds_lo, dz_up, dz_lo, alpha):
     """Slack and multiplier steps for the primal step ``dv`` (``ds+ = -r+ - dv``, ``ds- = -r- + dv``,
@@ -240,7 +241,7 @@ def box_directions(v, dv, b, mask, s_up, s_lo, z_up, z_lo, target, corr_up, corr
                     alpha[w] = min(alpha[w], -z_lo[j, w, i] / c_lo)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_measures(v, b, mask, s_up, s_lo, z_up, z_lo, complementarity, primal):
     """Adds each window's sum of ``s z`` to ``complementarity [B]``; raises ``primal [B]`` to its
     largest slack residual."""
@@ -255,7 +256,7 @@ def box_measures(v, b, mask, s_up, s_lo, z_up, z_lo, complementarity, primal):
                 primal[w] = max(primal[w], r_up, r_lo)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_complementarity_after(mask, s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up, dz_lo, alpha, out):
     """Adds each window's sum of ``s z`` after a step of length ``alpha [B]`` to ``out [B]``."""
     n, B, d = mask.shape
@@ -267,7 +268,7 @@ def box_complementarity_after(mask, s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up,
                            + (s_lo[j, w, i] + a * ds_lo[j, w, i]) * (z_lo[j, w, i] + a * dz_lo[j, w, i])) * mask[j, w, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_advance(s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up, dz_lo, alpha):
     """The slacks and multipliers after a step of length ``alpha [B]``, in place."""
     n, B, d = s_up.shape
@@ -281,7 +282,7 @@ def box_advance(s_up, s_lo, z_up, z_lo, ds_up, ds_lo, dz_up, dz_lo, alpha):
                 z_lo[j, w, i] += a * dz_lo[j, w, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_log_slacks(mask, s_up, s_lo, ds_up, ds_lo, alpha, out):
     """Adds each window's ``sum log s`` after a step of length ``alpha [B]`` to ``out [B]``."""
     n, B, d = mask.shape
@@ -294,7 +295,7 @@ def box_log_slacks(mask, s_up, s_lo, ds_up, ds_lo, alpha, out):
                                + np.log(s_lo[j, w, i] + a * ds_lo[j, w, i])) * mask[j, w, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def box_log_slope(mask, s_up, s_lo, ds_up, ds_lo, out):
     """Adds each window's derivative of ``sum log s`` along the slack steps, ``sum ds / s``, to ``out [B]``."""
     n, B, d = mask.shape
@@ -307,7 +308,7 @@ def box_log_slope(mask, s_up, s_lo, ds_up, ds_lo, out):
 # --- window costs ----------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def window_cost(x, u, Q, R, xbar, P, p, out):
     """Each window's cost ``1/2 sum_{1<=j<n} e_j' Q_j e_j + 1/2 sum_j u_j' R_j u_j + 1/2 x_n' P x_n + p' x_n``
     (``e = x - xbar``; without the constant term of ``x_0``), written into ``out [B]``."""
@@ -337,7 +338,7 @@ def window_cost(x, u, Q, R, xbar, P, p, out):
         out[w] = 0.5 * total + end
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def window_gradients(x, u, Q, R, xbar, P, p, q, r):
     """The cost's gradient in the states, ``q [n+1, B, nx]`` (``q_j = Q_j (x_j - xbar_j)`` for
     ``1 <= j < n``, ``q_n = P x_n + p``, row 0 zero), and in the inputs, ``r = R u [n, B, m]``."""
@@ -365,7 +366,7 @@ def window_gradients(x, u, Q, R, xbar, P, p, q, r):
                 r[j, w, a] = s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def window_dot(a, b, start, out):
     """Writes each window's ``sum_{j >= start} a_j . b_j`` of ``a, b [n, B, d]`` into ``out [B]``."""
     n, B, d = a.shape

@@ -176,7 +176,7 @@ def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path, capsys):
 GRID = ["run_ltv_with_param_noise.py", "--noise_strengths=0.1", "--horizons=3,4", "--seeds=200,201",
         "--episode_length=10"]
 SLOW = ["run_ltv_with_param_noise.py", "--backend=cvxpy", "--noise_types=disturbance", "--noise_strengths=0.1",
-        "--horizons=2,3,4,5,6,7,8", "--seeds=200", "--episode_length=15"]
+        "--horizons=2,3,4,5,6,7,8,9,10", "--seeds=200", "--episode_length=15"]  # slow enough for a second process to start
 
 
 def run(script, *args, check=True, env=None):
@@ -300,7 +300,8 @@ def test_a_home_folder_is_expanded(tmp_path):
 
 @pytest.mark.parametrize("args", [
     ["--system=ltv-constrained", "--backend=dpp", "--x_max=1e-6"],
-    ["--system=nonlinear", "--backend=ipopt", "--gamma=-1e6"],
+    ["--system=ltv-constrained", "--backend=batched", "--x_max=1e-6"],
+    ["--system=nonlinear", "--backend=ipopt", "--gamma=1e300"],  # IPOPT's OPT stops: the search direction vanishes
 ])
 def test_a_failed_opt_is_flagged_and_counted(tmp_path, args):
     result = run("run_ltv_with_param_noise.py", *args, "--noise_types=disturbance", "--noise_strengths=0.1",
@@ -308,10 +309,10 @@ def test_a_failed_opt_is_flagged_and_counted(tmp_path, args):
                  "--episode_length=10", f"--out_dir={tmp_path}")
     table = pd.read_csv(tmp_path / "results.csv")
     assert table["opt_failed"].all() and table["regret"].isna().all()
-    failed = int(table["failed_solves"].sum())
+    failed, diverged = int(table["failed_solves"].sum()), int(table["diverged"].sum())
     assert failed > 0
-    assert (f"2 episodes, 0 diverged, 2 with failed OPT (regret undefined), {failed} failed solves in 2 episodes"
-            in result.stdout)
+    assert (f"2 episodes, {diverged} diverged, 2 with failed OPT (regret undefined), {failed} failed solves in 2 "
+            "episodes" in result.stdout)
 
 
 def test_ratios_that_print_alike_get_their_own_chunks(tmp_path):
