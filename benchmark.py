@@ -174,6 +174,15 @@ def long_episodes(T, n_seeds):
     return seconds, usage.ru_maxrss * 1024  # ru_maxrss is in KiB on Linux
 
 
+def _batched_run(script, name, s, workers):
+    """Wall time [s] of a run script's default sweep of SYSTEM ``name`` with the batched backend, end to end."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        script.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
+                     f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
+        return time.perf_counter() - t0
+
+
 def batched_against(s, name):
     """Rows of the batched backend against the current solver of SYSTEM ``name`` on the same episodes
     (sections 3 and 4): its rates, their ratio and largest input difference at every horizon of
@@ -216,11 +225,7 @@ def batched_against(s, name):
                      "episodes": grid_episodes * len(grid.HORIZONS), "value": estimate})
         print(f"{name} {reference} grid: estimated at {estimate:.0f} s on one core")
         for workers in s["BATCHED_GRID_WORKERS"]:
-            with tempfile.TemporaryDirectory() as tmp:
-                t0 = time.perf_counter()
-                grid.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
-                           f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
-                seconds = time.perf_counter() - t0
+            seconds = _batched_run(grid, name, s, workers)
             rows += [{"measurement": f"{name} batched grid, WORKERS = {workers}, end to end [s]",
                       "episodes": grid_episodes * len(grid.HORIZONS), "value": seconds},
                      {"measurement": f"{name} speed-up (estimated {reference} grid / batched grid, "
@@ -229,11 +234,7 @@ def batched_against(s, name):
                   f"{estimate / seconds:.0f}x the estimated {reference} grid")
     if s["BATCHED_CURVE"]:
         for workers in s["BATCHED_GRID_WORKERS"]:
-            with tempfile.TemporaryDirectory() as tmp:
-                t0 = time.perf_counter()
-                curve.main([f"--system={name}", "--backend=batched", f"--u_max={s['CONSTRAINED_U_MAX']}",
-                            f"--gamma={s['NONLINEAR_GAMMA']}", f"--workers={workers}", f"--out_dir={tmp}"])
-                seconds = time.perf_counter() - t0
+            seconds = _batched_run(curve, name, s, workers)
             episodes = len(curve.NOISE_TYPES) * len(curve.NOISE_STRENGTHS) * len(curve.NOISE_SEEDS) * len(
                 curve.EPISODE_LENGTHS) * len(curve.HORIZON_RATIOS)
             rows.append({"measurement": f"{name} batched curve study, WORKERS = {workers}, end to end [s]",
