@@ -20,6 +20,8 @@ clips the Q, R and terminal-Q diagonals at 1e-6) is what the solvers take.
 
 import contextlib
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
@@ -122,6 +124,11 @@ def predicted_data(network, T, device="cpu"):
     dtype = next(network.parameters()).dtype
     with torch.no_grad():
         return network(scaled_inputs(T).to(check_device(device), dtype)).cpu().double().numpy()
+
+
+def checkpoint_path(out_dir, steps):
+    """Where run_ltv_with_nn_predictions.py keeps the weights after ``steps`` updates: OUT_DIR/checkpoints/step_<n>.pt."""
+    return Path(out_dir) / "checkpoints" / f"step_{steps:06d}.pt"
 
 
 def save_weights(network, path):

@@ -145,7 +145,9 @@ def network_record(s):
 
 def checkpoint_path(s, steps):
     """The weights of the network after ``steps`` updates in NETWORK_DIR."""
-    return Path(s["NETWORK_DIR"]) / "checkpoints" / f"step_{steps:06d}.pt"
+    import nn_prediction  # imports torch: only with a network
+
+    return nn_prediction.checkpoint_path(s["NETWORK_DIR"], steps)
 
 
 def validate_network(s):

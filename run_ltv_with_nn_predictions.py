@@ -76,7 +76,7 @@ def checkpoint_outputs(s, system, out):
     be read are reported and made again: training is deterministic, so it starts from scratch.
     """
     folder, training_path = out / "checkpoints", out / "training.csv"
-    paths = [folder / f"step_{c:06d}.pt" for c in s["TRAIN_CHECKPOINTS"]]
+    paths = [nn_prediction.checkpoint_path(out, c) for c in s["TRAIN_CHECKPOINTS"]]
     if all(p.is_file() for p in paths) and training_path.is_file():
         try:
             return _saved_outputs(s, system, paths, training_path)
