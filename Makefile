@@ -57,13 +57,20 @@ DECAYING_CURVE := --horizon_ratios=1.0 --episode_lengths=200,400,800,1600,3200 -
 # The adaptive-horizon study on the paper's system: every horizon 1..100, 25 noise strengths, 20 seeds,
 # both noise settings, with the paper's iid errors and with a change of regime (4 minutes each here).
 PAPER_ADAPTIVE := --system=ltv --terminal_cost=myopic --noise_types=disturbance,full \
-	--controllers=fixed,best-fixed,averaged --horizons=$(shell seq -s, 1 100) --episode_length=100 \
+	--controllers=fixed,best-fixed,averaged,corrected --horizons=$(shell seq -s, 1 100) --episode_length=100 \
 	--noise_strengths=0.001,0.00133,0.00178,0.00237,0.00316,0.00422,0.00562,0.0075,0.01,0.0133,0.0178,0.0237,0.0316,0.0422,0.0562,0.075,0.1,0.133,0.178,0.237,0.316,0.422,0.562,0.75,1.0 \
 	--seeds=$(shell seq -s, 200 219) --system_seed=100
 
 # The same with the errors of the GAPS/BAPS code, which accumulate along the window (disturbance errors only).
 comma := ,
 PAPER_CUMULATIVE := $(subst --noise_types=disturbance$(comma)full,--noise_types=disturbance,$(PAPER_ADAPTIVE))
+
+# The published methods on the paper's system (their window form, adaptive_varying) beside the fixed horizons and our
+# rules: 5 episodes per seed, each controller keeping what it learned, disturbance errors (iid and cumulative).
+PAPER_PUBLISHED := --system=ltv --terminal_cost=myopic --noise_types=disturbance \
+	--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda \
+	--horizons=$(shell seq -s, 1 100) --episode_length=100 --episodes=5 --noise_strengths=0.001,0.01,0.1,0.316,1.0 \
+	--seeds=$(shell seq -s, 200 219) --system_seed=100
 
 # The same with the predictions of the network of data/nn_prediction (made by `data`), one episode per checkpoint.
 NETWORK_ADAPTIVE := --predictions=network --network_dir=data/nn_prediction --system=ltv --terminal_cost=myopic \
@@ -76,6 +83,9 @@ adaptive: data
 	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=growing:0.5 --out_dir=data/adaptive_horizon_ltv_growing
 	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=decaying:0.5 --out_dir=data/adaptive_horizon_ltv_decaying
 	$(PYTHON) run_adaptive_horizon.py $(PAPER_CUMULATIVE) --noise_model=cumulative --out_dir=data/adaptive_horizon_ltv_cumulative
+	$(PYTHON) run_adaptive_horizon.py $(PAPER_PUBLISHED) --noise_model=iid --out_dir=data/adaptive_horizon_ltv_published
+	$(PYTHON) run_adaptive_horizon.py $(PAPER_PUBLISHED) --noise_model=cumulative \
+		--out_dir=data/adaptive_horizon_ltv_published_cumulative
 	$(PYTHON) run_adaptive_horizon.py $(NETWORK_ADAPTIVE) --out_dir=data/adaptive_horizon_network
 	$(PYTHON) plot_adaptive_horizon.py
 

@@ -47,11 +47,19 @@ Controllers (:data:`REGISTRY`, one name each, ``fixed-<k>`` with its horizon):
   on the corrected predictions. It converges to ``oracle-statistics``.
 
 Time-varying systems (the paper's): the controllers above assume a time-invariant plant; the
-paper's system runs the fixed horizons (its own MPC), the best of them in hindsight, and the own
-rule ``averaged`` (:func:`averaged_predictions`): at every solve, each step's predictions received
-so far (one per earlier solve whose window reached it), averaged with weights from each solve's
-record on the steps already revealed, then MPC of the longest horizon on them. The paper's errors
-are drawn afresh at every solve, so this undoes most of them; it needs neither eps nor the model.
+paper's system runs the fixed horizons (its own MPC), the best of them in hindsight, and two own
+rules (:data:`TIME_VARYING_RULES`), each a reading of the received predictions followed by MPC of
+the longest horizon; neither needs eps or the model:
+``averaged`` (:func:`averaged_predictions`): at every solve, each step's predictions received so
+far (one per earlier solve whose window reached it), averaged with weights from each solve's
+record on the steps already revealed. The paper's errors are drawn afresh at every solve, so
+this undoes most of them; errors shared by the solves ("cumulative") it makes worse.
+``corrected`` (:func:`corrected_predictions`): per data field, the newest prediction and the
+averaged one mixed by a least-squares coefficient learned from the revealed truths (the average
+for errors drawn afresh, the newest for shared ones), and the predicted disturbance scaled by a
+trust per lookahead, ``P / (P + m_j)``, from the revealed disturbances' mean square P and the
+error m_j expected at lookahead j (the newest solve's error level times the lookahead's revealed
+profile).
 
 Predictions from a network (run_ltv_with_nn_predictions.py): one prediction of every step, the
 same whichever solve asks, so the gains of every horizon are known before the episode runs
@@ -399,33 +407,43 @@ def _impacts(plant, values):
     return np.array(out)
 
 
+def leader_trusts(inner, square, kept):
+    """Self-tuning lambda's follow-the-leader trust ``lambda [T]`` of every step of one episode.
+
+    ``inner, square [K, T]``: row d - 1 holds, per solve s, ``eta' H etahat`` and ``etahat' H
+    etahat`` over its first d lookaheads; ``kept``: ``(numerator, denominator)`` summed over the
+    episodes before. At step t (w_0..w_{t-1} revealed) solve s < t is known to ``min(K, t - s)``
+    lookaheads; lambda = 1 until two steps are revealed. Returns lambda and ``kept`` with this
+    episode's whole windows added.
+    """
+    K, T = inner.shape
+    full_num = np.concatenate([[0.0], np.cumsum(inner[K - 1])])
+    full_den = np.concatenate([[0.0], np.cumsum(square[K - 1])])
+    t = np.arange(T)
+    complete = np.maximum(t - K + 1, 0)  # the solves s <= t - K
+    num, den = kept[0] + full_num[complete], kept[1] + full_den[complete]
+    for d in range(1, K):  # the solve s = t - d, known to d lookaheads
+        num[d:] += inner[d - 1, : T - d]
+        den[d:] += square[d - 1, : T - d]
+    learned = (t >= 2) | (kept[1] > 0)
+    lam = np.ones(T)
+    np.divide(num, den, out=lam, where=learned & (den > 0))
+    return np.clip(lam, 0.0, 1.0), (kept[0] + full_num[-1], kept[1] + full_den[-1])
+
+
 class SelfTuningLambda:
     """One trust for all predictions, follow-the-leader (module docstring)."""
 
     def __init__(self, K, context):
-        self.numerator = self.denominator = 0.0  # sums of the episodes before, kept
+        self.kept = (0.0, 0.0)  # the sums of the episodes before
 
     def run(self, episode):
         p, T, K = episode.plant, episode.T, episode.K
         eta, etahat = _impacts(p, _windows(episode)), _impacts(p, episode.what)  # [K, T, n]
         inner = ((eta @ p.H) * etahat).sum(axis=-1)  # [K, T]
         square = ((etahat @ p.H) * etahat).sum(axis=-1)
-        # At step t (w_0..w_{t-1} revealed) solve s < t is known to d = min(K, t - s) lookaheads.
-        full_num = np.concatenate([[0.0], np.cumsum(inner[K - 1])])
-        full_den = np.concatenate([[0.0], np.cumsum(square[K - 1])])
-        t = np.arange(T)
-        complete = np.maximum(t - K + 1, 0)  # the solves s <= t - K
-        num, den = self.numerator + full_num[complete], self.denominator + full_den[complete]
-        for d in range(1, K):  # the solve s = t - d, known to d lookaheads
-            num[d:] += inner[d - 1, : T - d]
-            den[d:] += square[d - 1, : T - d]
-        learned = (t >= 2) | (self.denominator > 0)
-        lam = np.ones(T)
-        np.divide(num, den, out=lam, where=learned & (den > 0))
-        lam = np.clip(lam, 0.0, 1.0)
+        lam, self.kept = leader_trusts(inner, square, self.kept)
         _, u, cost = closed_loop(episode, feedforward(episode, episode.what * lam[:, None, None]))
-        self.numerator += full_num[-1]
-        self.denominator += full_den[-1]
         times = trace_times(T)
         return Outcome(cost, u, np.full(times.size, np.nan), np.tile(lam[times, None], (1, K)))
 
@@ -623,7 +641,118 @@ def averaged_predictions(predictions, system):
     return ltv_system.Predictions(base=predictions.base, k=k, layout=predictions.layout, errors=errors, scale=1.0)
 
 
-TIME_VARYING = ("fixed", "best-fixed", "averaged")  # the controllers a time-varying system runs (run_adaptive_horizon)
+CORRECTED_LEVEL_SOLVES = 10  # "corrected": solves over which a solve's error level (its lookahead-0 error) is smoothed
+CORRECTED_RIDGE = 1.0  # "corrected": weight of the prior (the averaged prediction) in its mix, in revealed pairs' worth
+
+
+def _window_values(predictions):
+    """``[..., T, k, size]``: the value solve t predicts of step t + j (0 past the episode), and ``[T, k]`` where it exists."""
+    T, k = predictions.T, predictions.k
+    block = predictions.block(0, T)
+    values = np.zeros(predictions.batch_shape + (T, k, predictions.layout.size))
+    inside = np.zeros((T, k), bool)
+    for j in range(k):
+        active = block.active(j)
+        values[..., :active, j, :] = block.flat_offset(j)
+        inside[:active, j] = True
+    return values, inside
+
+
+def _revealed_sums(values, inside):
+    """``[..., T]``: at every solve t, the sum of ``values [..., T, k]`` over the pairs (solve s, lookahead j) revealed by then.
+
+    The prediction solve s made of step s + j is revealed (its truth known) once that step has
+    passed, at solve s + j + 1.
+    """
+    T, k = inside.shape
+    by_solve = np.zeros(values.shape[:-2] + (T + k,))
+    for j in range(k):
+        by_solve[..., j + 1: j + 1 + T] += np.where(inside[:, j], values[..., :, j], 0.0)
+    return np.cumsum(by_solve, axis=-1)[..., :T]
+
+
+def _revealed_means(values, inside):
+    """``[..., T, k]``: at solve t, the mean of ``values [..., T, k]`` over the revealed pairs of each lookahead j.
+
+    Those of the solves ``s <= t - 1 - j``; a lookahead with none revealed yet takes the farthest
+    one with some (j = t - 1, the pair of solve 0). Row t = 0, with nothing revealed, is NaN.
+    """
+    T, k = inside.shape
+    sums = np.cumsum(np.where(inside, values, 0.0), axis=-2)
+    counts = np.cumsum(inside, axis=0)
+    t, j = np.arange(T)[:, None], np.arange(k)[None, :]
+    lookahead = np.maximum(np.minimum(j, t - 1), 0)
+    solve = np.maximum(t - 1 - lookahead, 0)
+    means = sums[..., solve, lookahead] / counts[solve, lookahead]
+    return np.where(t >= 1, means, np.nan)
+
+
+def corrected_predictions(predictions, system):
+    """The own rule "corrected": the newest prediction and "averaged"'s mixed by least squares, the disturbance shrunk.
+
+    ``predictions``: ``ltv_system.Predictions`` of horizon k for ``system``. At solve t, with L
+    the prediction solve t received of step t + j and M its "averaged" one
+    (:func:`averaged_predictions`), for every data field of the layout:
+
+    - the mix ``C = M + gamma (L - M)``, gamma the least-squares coefficient of the revealed truths
+      on L - M over every revealed pair of that field (``(truth - M)`` on ``(L - M)``, pooled over
+      lookaheads and entries, clipped to [0, 1], with a ridge of CORRECTED_RIDGE pairs towards 0).
+      Errors drawn afresh at every solve give gamma = 0 (the average); errors shared by the solves
+      (the "cumulative" model: each older prediction is the newer one plus errors already
+      revealed) give gamma = 1 (the newest);
+    - for the disturbance ``w`` only, the trust ``theta_j = P / (P + m_j)`` of lookahead j: P the
+      mean square of the revealed disturbances (which are taken to be centred), m_j the mean
+      squared error of C at lookahead j predicted as the error level of solve t - 1 times the
+      revealed profile of lookahead j (each revealed squared error over its solve's level; a
+      solve's level is its lookahead-0 squared error averaged over the last
+      CORRECTED_LEVEL_SOLVES solves). The prediction is ``theta_j C``: what an error as large as
+      the disturbance itself is worth. A change of regime moves the level at once, errors that grow
+      with the lookahead the profile.
+
+    Then MPC of the longest horizon on the result, as for "averaged". At t = 0, with nothing
+    revealed, the prediction is used as it is. The rule reads neither eps nor the error model.
+    Returns ``ltv_system.Predictions`` of the same horizon and batch; it holds ``T x k`` layout
+    vectors per episode several times (and "averaged"'s ``T x T``): meant for hundreds of steps.
+    """
+    latest, inside = _window_values(predictions)
+    mean, _ = _window_values(averaged_predictions(predictions, system))
+    T, k = inside.shape
+    steps = np.minimum(np.arange(T)[:, None] + np.arange(k), T - 1)
+    truth = ltv_system.step_data(system)[steps]  # [T, k, size]
+    pairs = _revealed_sums(np.ones((T, k)), inside)
+    out = mean.copy()
+    for field, columns in predictions.layout.slices.items():
+        change, missed = latest[..., columns] - mean[..., columns], truth[..., columns] - mean[..., columns]
+        cross, square = (_revealed_sums((change * other).sum(axis=-1), inside) for other in (missed, change))
+        gamma = np.divide(cross, square * (1.0 + CORRECTED_RIDGE / np.maximum(pairs, 1.0)),
+                          out=np.zeros_like(cross), where=square > 0)
+        mixed = mean[..., columns] + np.clip(gamma, 0.0, 1.0)[..., :, None, None] * change
+        if field == "w":
+            mixed = mixed * _disturbance_trust(mixed, truth[..., columns], inside)[..., None]
+        out[..., columns] = mixed
+    errors = np.where(inside[:, :, None], out - predictions.base[..., steps, :], 0.0)
+    return ltv_system.Predictions(base=predictions.base, k=k, layout=predictions.layout, errors=errors, scale=1.0)
+
+
+def _disturbance_trust(predicted, truth, inside):
+    """``[..., T, k]``: "corrected"'s trust ``P / (P + m_j)`` of every solve and lookahead (1 at t = 0)."""
+    T = inside.shape[0]
+    squared = ((predicted - truth) ** 2).mean(axis=-1)  # [..., T, k], per entry
+    first = np.concatenate([np.zeros(squared.shape[:-2] + (1,)), np.cumsum(squared[..., 0], axis=-1)], axis=-1)
+    solves = np.arange(T)
+    oldest = np.maximum(solves - CORRECTED_LEVEL_SOLVES + 1, 0)
+    level = (first[..., solves + 1] - first[..., oldest]) / (solves + 1 - oldest)  # [..., T] per solve
+    relative = np.divide(squared, level[..., :, None], out=np.zeros_like(squared), where=level[..., :, None] > 0)
+    expected = _revealed_means(relative, inside) * level[..., np.maximum(solves - 1, 0)][..., :, None]
+    power = np.concatenate([[0.0], np.cumsum((truth[:, 0] ** 2).mean(axis=-1))])[:T] / np.maximum(solves, 1)
+    total = power[:, None] + expected
+    trust = np.divide(power[:, None], total, out=np.ones_like(total), where=total > 0)
+    return np.where(solves[:, None] >= 1, trust, 1.0)
+
+
+TIME_VARYING_RULES = {"averaged": averaged_predictions, "corrected": corrected_predictions}  # own rules of a
+# time-varying system: predictions in, the predictions MPC of the longest horizon then uses out
+TIME_VARYING = ("fixed", "best-fixed") + tuple(TIME_VARYING_RULES)  # the controllers a time-varying system runs
 
 
 # --- predictions from a network (run_ltv_with_nn_predictions.py) ------------------------------
@@ -740,7 +869,7 @@ NETWORK = ("fixed", "best-fixed", "bootstrap-horizon")  # the controllers of a n
 DERIVED = ("best-fixed", "gaps-final")  # rows computed from other controllers' episodes (run_seed)
 OWN_RULES = ("plugin-horizon", "least-squares")  # told neither eps nor the error model
 NAMES = (("fixed",) + DERIVED + tuple(name for name in REGISTRY if name != "fixed")
-         + ("averaged", "bootstrap-horizon"))  # CONTROLLERS
+         + tuple(TIME_VARYING_RULES) + ("bootstrap-horizon",))  # CONTROLLERS
 
 
 def expand(names, horizons):

@@ -10,7 +10,8 @@
     python make_docs.py --figure_dir=/tmp/fig --docs_dir=/tmp/docs
 
 Reads PARAM_NOISE_DIR/results.csv, NN_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
-results.csv of ADAPTIVE_DIRS, PAPER_SYSTEM_DIRS and NETWORK_ADAPTIVE_DIR (the last two if present); writes
+results.csv of ADAPTIVE_DIRS, PAPER_SYSTEM_DIRS, PUBLISHED_DIRS and NETWORK_ADAPTIVE_DIR (the last three if
+present); writes
 DOCS_DIR/figures/<name>.png.
 """
 
@@ -25,7 +26,7 @@ import experiment
 # -----------------------------------------------------------------------------------------------
 FIGURES = ("regret_heatmap_disturbance_regret", "regret_curve_disturbance_regret", "per_step_error",
            "best_horizon_map", "adaptive_horizon_costs", "adaptive_horizon_paper_system",
-           "adaptive_horizon_network")  # the figures the README shows
+           "adaptive_horizon_paper_published", "adaptive_horizon_network")  # the figures the README shows
 FIGURE_DIR = "figures"  # where the plot scripts drew them
 DOCS_DIR = "docs"  # the documentation folder
 WIDTH = 1000  # largest width of a documentation figure, pixels
@@ -39,6 +40,8 @@ ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # writte
 PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime", "data/adaptive_horizon_ltv_growing",
                      "data/adaptive_horizon_ltv_decaying", "data/adaptive_horizon_ltv_cumulative")  # `make adaptive`; checked
 # when present
+PUBLISHED_DIRS = ("data/adaptive_horizon_ltv_published", "data/adaptive_horizon_ltv_published_cumulative")  # `make
+# adaptive`: the published methods on the paper's system; checked when present
 NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with the network's predictions; checked
 # when present
 # -----------------------------------------------------------------------------------------------
@@ -109,23 +112,46 @@ def adaptive_table(tables):
     return rows
 
 
+_PAPER_RULES = ("averaged", "corrected")  # the own rules of the paper-system tables, each as a share of best-fixed
+
+
 def paper_system_table(table, strengths):
-    """The rows of a paper-system table (docs/results.md): mean regret of best-fixed and averaged per setting."""
+    """The rows of a paper-system table (docs/results.md): per setting, best-fixed's mean regret, each rule's over it."""
     mean = table.groupby(["noise_type", "noise_strength", "controller"])["regret"].mean()
+    names = ("best-fixed",) + _PAPER_RULES
     rows = []
     for eps in strengths:
         cells = [f"{eps:g}"]
         for setting in ("disturbance", "full"):
             if setting not in set(table["noise_type"]):  # a noise model without this setting (cumulative: disturbance)
-                cells += ["", "", ""]
+                cells += [""] * len(names)
                 continue
             at = {name: mean.get((setting, s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
-                  for name in ("best-fixed", "averaged")}
+                  for name in names}
             if any(value is None for value in at.values()) or not at:
-                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of every setting "
-                                             "in the paper-system folders")
-            cells += [f"{at['best-fixed']:.4g}", f"{at['averaged']:.4g}", f"{at['averaged'] / at['best-fixed']:.2g}"]
+                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of every setting, "
+                                             f"with {', '.join(names)}, in the paper-system folders")
+            cells += [f"{at['best-fixed']:.4g}"] + [f"{at[name] / at['best-fixed']:.2g}" for name in _PAPER_RULES]
         rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
+_PUBLISHED_COLUMNS = ("averaged", "corrected", "baps", "gaps", "gaps-final", "self-tuning-lambda")  # over best-fixed
+
+
+def published_methods_table(table, strengths):
+    """The rows of a published-methods table (docs/results.md): best-fixed's mean regret over seeds and episodes,
+    every other controller's over it."""
+    mean = table.groupby(["noise_strength", "controller"])["regret"].mean()
+    rows = []
+    for eps in strengths:
+        at = {name: mean.get((s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
+              for name in ("best-fixed",) + _PUBLISHED_COLUMNS}
+        if not at or any(value is None for value in at.values()):
+            raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength, with every controller "
+                                         f"of {', '.join(_PUBLISHED_COLUMNS)}, of the published-methods folders")
+        rows.append("| " + " | ".join([f"{eps:g}", f"{at['best-fixed']:.4g}"]
+                                      + [f"{at[name] / at['best-fixed']:.2g}" for name in _PUBLISHED_COLUMNS]) + " |")
     return rows
 
 
@@ -187,6 +213,14 @@ def main(argv=None):
                                       "run_adaptive_horizon.py")
         tables.append(("results.md", f"the paper's system, {folder}",
                        paper_system_table(table, s["BEST_HORIZON_STRENGTHS"])))
+    for folder in s["PUBLISHED_DIRS"]:
+        path = Path(folder) / "results.csv"
+        if not path.is_file():
+            print(f"skipping {path}: it does not exist (`make adaptive` makes it)")
+            continue
+        table = experiment.read_table(path, ("controller", "noise_strength", "regret"), "run_adaptive_horizon.py")
+        rows = published_methods_table(table, s["BEST_HORIZON_STRENGTHS"])
+        tables.append(("results.md", f"the published methods, {folder}", rows))
     path = Path(s["NETWORK_ADAPTIVE_DIR"]) / "results.csv"
     if path.is_file():
         table = experiment.read_table(path, ("controller", "train_steps", "regret", "diverged", "median_horizon"),

@@ -208,8 +208,11 @@ def riccati_step(P, p, Q, R, xbar, Ad, Bd, c, out=None, gains=True):
     return K, kff, P_new, p_new
 
 
-def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
+def window_gains(predictions, variant, terminal_cost="myopic", opt=None, hessians=False):
     """First-input gains of every solve, ``K [..., T, m, n]`` and ``kff [..., T, m]``.
+
+    With ``hessians`` also ``H [..., T, m, m]``, the Hessian of each window's cost in its first
+    input, ``R_0 + Bd_0' P_1 Bd_0`` (the gains solve ``H K = Bd_0' P_1 Ad_0``).
 
     ``terminal_cost``, ``opt``: the terminal value function of every solve (:func:`terminal_values`;
     the published one is "myopic"). The solves are taken a block at a time
@@ -223,6 +226,7 @@ def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
     T, k, n, m = predictions.T, predictions.k, predictions.layout.n, predictions.layout.m
     K = np.zeros(predictions.batch_shape + (T, m, n))
     kff = np.zeros(predictions.batch_shape + (T, m))
+    H = np.zeros(predictions.batch_shape + (T, m, m)) if hessians else None
     for block in predictions.blocks():
         P_end, p_end = terminal_values(block, variant, terminal_cost, opt)
         size = block.t1 - block.t0
@@ -243,10 +247,12 @@ def window_gains(predictions, variant, terminal_cost="myopic", opt=None):
             P[..., starting, :, :], p[..., starting, :] = P_end[..., starting, :, :], p_end[..., starting, :]
             d = block.offset(j)
             Ad, Bd, c = discretize(d["A"], d["B"], d["w"], variant)
+            if hessians and j == 0:  # P is the value of offset 1 until the step below overwrites it
+                H[..., block.t0: block.t1, :, :] = d["R"] + _t(Bd) @ np.asarray(P[..., :active, :, :]) @ Bd
             K_j, kff_j, _, _ = riccati_step(P[..., :active, :, :], p[..., :active, :], d["Q"], d["R"], d["xbar"], Ad,
                                             Bd, c, out=(P[..., :active, :, :], p[..., :active, :]), gains=j == 0)
         K[..., block.t0: block.t1, :, :], kff[..., block.t0: block.t1, :] = K_j, kff_j
-    return K, kff
+    return (K, kff, H) if hessians else (K, kff)
 
 
 def terminal_values(predictions, variant, terminal_cost="myopic", opt=None):

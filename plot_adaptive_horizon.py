@@ -10,8 +10,13 @@ model), for the first noise setting and strength of each:
   play, GAPS's trust in every lookahead, and the lambda of self-tuning lambda-confident control
   (first seed, first episode);
 - ``adaptive_horizon_paper_system``: from PAPER_SYSTEM_DIRS (the paper's system, every horizon
-  1..T), the seed-mean regret of the best fixed horizon in hindsight (per seed) and of the rule
-  "averaged" against eps, one panel per noise setting, one line style per folder's noise model.
+  1..T), the seed-mean regret of each own rule ("averaged", "corrected") over that of the best
+  fixed horizon in hindsight (per seed) against eps, one panel per rule and noise setting, one
+  line per folder's noise model.
+
+- ``adaptive_horizon_paper_published``: from PUBLISHED_DIRS (the paper's system over repeated
+  episodes), the mean regret over seeds and episodes of the best fixed horizon, the own rules and
+  the published methods on the system's MPC windows against eps, one panel per noise model.
 
 - ``adaptive_horizon_network``: from NETWORK_DIR (the paper's system with the predictions of the
   trained network, one episode per checkpoint), the regret of the best fixed horizon in
@@ -27,9 +32,10 @@ the bound) is plot_best_horizon.py's.
     python plot_adaptive_horizon.py --adaptive_dirs=/tmp/a,/tmp/b --figure_dir=/tmp/fig
 
 Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png, adaptive_horizon_paper_system.png,
-adaptive_horizon_network.png (and .pdf).
+adaptive_horizon_paper_published.png, adaptive_horizon_network.png (and .pdf).
 """
 
+import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -41,8 +47,11 @@ import plotting
 
 # -----------------------------------------------------------------------------------------------
 ADAPTIVE_DIRS = ("data/adaptive_horizon", "data/adaptive_horizon_1e6")  # written by run_adaptive_horizon.py
-PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime")  # the same on --system=ltv
-# (`make adaptive`); optional
+PAPER_SYSTEM_DIRS = ("data/adaptive_horizon_ltv", "data/adaptive_horizon_ltv_regime", "data/adaptive_horizon_ltv_growing",
+                     "data/adaptive_horizon_ltv_decaying", "data/adaptive_horizon_ltv_cumulative")  # the same on
+# --system=ltv, one noise model each (`make adaptive`); optional
+PUBLISHED_DIRS = ("data/adaptive_horizon_ltv_published", "data/adaptive_horizon_ltv_published_cumulative")  # the
+# published methods on --system=ltv over repeated episodes, one noise model each (`make adaptive`); optional
 NETWORK_DIR = "data/adaptive_horizon_network"  # the same with a network's predictions (`make adaptive`); optional
 FIGURE_DIR = "figures"  # output folder for the figures
 # -----------------------------------------------------------------------------------------------
@@ -143,26 +152,64 @@ def plot_choices(folder_and_table, figure_dir):
     plotting.save(fig, figure_dir, "adaptive_horizon_choices")
 
 
+_PAPER_RULES = ("averaged", "corrected")  # the own rules of the paper's system, each drawn over best-fixed
+_PAPER_COLOURS = {"averaged": "least-squares", "corrected": "plugin-horizon"}  # drawn in those rules' colours
+
+
 def plot_paper_system(tables, figure_dir):
-    """Seed-mean regret of best-fixed and averaged against eps, per noise setting and noise model."""
+    """Each own rule's seed-mean regret over the best fixed horizon's against eps, per rule and noise setting.
+
+    One panel per rule (rows) and noise setting (columns), one line per folder's noise model; the
+    ratio is that of docs/results.md's tables (the means over every seed, diverged ones included).
+    """
     settings = sorted({setting for table in tables for setting in table["noise_type"].unique()})
-    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 4.5), squeeze=False)
-    for ax, setting in zip(axes[0], settings):
-        for linestyle, table in zip(("-", "--", ":", "-."), tables):
-            model = table["noise_model"].iloc[0]
-            for name, colour in (("best-fixed", "black"), ("averaged", _OWN.get("least-squares"))):
-                rows = table[(table["noise_type"] == setting) & (table["controller"] == name)]
-                if not len(rows):
+    fig, axes = plt.subplots(len(_PAPER_RULES), len(settings), figsize=(6 * len(settings), 3.6 * len(_PAPER_RULES)),
+                             squeeze=False, sharex=True, sharey=True)
+    for row, rule in zip(axes, _PAPER_RULES):
+        for ax, setting in zip(row, settings):
+            for colour, table in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"], tables):
+                rows = table[table["noise_type"] == setting]
+                mean = rows.groupby(["controller", "noise_strength"])["regret"].mean()
+                if rule not in mean.index.get_level_values(0):
                     continue
-                stats = plotting.seed_stats(rows, "noise_strength", "regret")
-                plotting.log_curve(ax, stats.index, stats["mean"], label=f"{name}, {model} errors", color=colour,
-                                   linestyle=linestyle)
-        plotting.setting_panel(ax, setting)
-    axes[0, 0].set_ylabel("regret, mean over seeds (diverged left out)")
-    axes[0, -1].legend(fontsize=7)
-    fig.suptitle("The paper's system: the best fixed horizon in hindsight (per seed) against the rule 'averaged'")
+                ratio = mean[rule] / mean["best-fixed"]
+                plotting.log_curve(ax, ratio.index, ratio.to_numpy(), label=f"{table['noise_model'].iloc[0]} errors",
+                                   color=colour)
+            ax.axhline(1.0, color="black", lw=1.0, linestyle="--")
+            plotting.setting_panel(ax, setting)
+            ax.set_title(f"{rule}, {setting} errors")
+            ax.set_ylabel(f"regret of {rule} / best fixed")
+    axes[0, 0].legend(fontsize=7)  # the disturbance panel: every noise model has that setting
+    fig.suptitle("The paper's system: the own rules' regret over the best fixed horizon in hindsight (per seed); "
+                 "below the dashed line is better", fontsize=10)
     fig.tight_layout()
     plotting.save(fig, figure_dir, "adaptive_horizon_paper_system")
+
+
+_PUBLISHED_LINES = ("best-fixed", "averaged", "corrected", "baps", "gaps", "gaps-final", "self-tuning-lambda")
+
+
+def plot_published(tables, figure_dir):
+    """Mean regret (over seeds and episodes) of the published methods and the own rules against eps, per noise model."""
+    fig, axes = plt.subplots(1, len(tables), figsize=(6 * len(tables), 4.5), squeeze=False, sharey=True)
+    for ax, table in zip(axes[0], tables):
+        for name in _PUBLISHED_LINES:
+            rows = table[table["controller"] == name]
+            if not len(rows):
+                continue
+            style = _style(name) if name not in _PAPER_RULES else {"color": _OWN[_PAPER_COLOURS[name]], "lw": 2.5}
+            if name == "gaps-final":  # often on top of gaps: dashed, so that both show
+                style = dict(style, linestyle="--")
+            stats = plotting.seed_stats(rows, "noise_strength", "regret")
+            plotting.log_curve(ax, stats.index, stats["mean"], label=name, **style)
+        plotting.setting_panel(ax, "disturbance")
+        episodes = int(table["episode"].max()) + 1
+        ax.set_title(f"{table['noise_model'].iloc[0]} disturbance errors, {episodes} episodes per seed")
+    axes[0, 0].set_ylabel("regret, mean over seeds and episodes (diverged left out)")
+    axes[0, -1].legend(fontsize=7)
+    fig.suptitle("The paper's system: the published methods on its MPC windows and our rules", fontsize=10)
+    fig.tight_layout()
+    plotting.save(fig, figure_dir, "adaptive_horizon_paper_published")
 
 
 def plot_network(folder, table, figure_dir):
@@ -224,16 +271,27 @@ def main(argv=None):
                  else experiment.read_table_if_present(path, _COLUMNS, "run_adaptive_horizon.py"))
         if table is not None:
             tables.append((Path(folder), table, _first_setting(table)))
-    plot_costs([(folder, first) for folder, _, first in tables], s["FIGURE_DIR"])
-    plot_choices(max(tables, key=lambda item: item[1]["episode_length"].iloc[0]), s["FIGURE_DIR"])
     paper = [experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
                                               experiment.makefile_command("run_adaptive_horizon.py", folder, "adaptive"))
              for folder in s["PAPER_SYSTEM_DIRS"]]
-    if any(table is not None for table in paper):
-        plot_paper_system([table for table in paper if table is not None], s["FIGURE_DIR"])
+    for folder, table in zip(s["PAPER_SYSTEM_DIRS"], paper):
+        if table is not None and "best-fixed" not in set(table["controller"]):
+            print(f"error: PAPER_SYSTEM_DIRS: {folder}/results.csv has no best-fixed rows, which the figure divides "
+                  "by: run it with best-fixed in CONTROLLERS", file=sys.stderr)
+            raise SystemExit(2)
+    published = [experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
+                                                  experiment.makefile_command("run_adaptive_horizon.py", folder,
+                                                                              "adaptive"))
+                 for folder in s["PUBLISHED_DIRS"]]
     network = experiment.read_table_if_present(
         Path(s["NETWORK_DIR"]) / "results.csv", _NETWORK_COLUMNS,
         experiment.makefile_command("run_adaptive_horizon.py", s["NETWORK_DIR"], "adaptive"))
+    plot_costs([(folder, first) for folder, _, first in tables], s["FIGURE_DIR"])
+    plot_choices(max(tables, key=lambda item: item[1]["episode_length"].iloc[0]), s["FIGURE_DIR"])
+    if any(table is not None for table in paper):
+        plot_paper_system([table for table in paper if table is not None], s["FIGURE_DIR"])
+    if any(table is not None for table in published):
+        plot_published([table for table in published if table is not None], s["FIGURE_DIR"])
     if network is not None:
         plot_network(s["NETWORK_DIR"], network, s["FIGURE_DIR"])
 

@@ -2,7 +2,9 @@
 
 Every controller of ``adaptive`` (BAPS, GAPS, self-tuning lambda-confident control, fixed horizons,
 the best fixed horizon in hindsight, the oracle that knows the error statistics, and the own
-rules that know neither eps nor the error model) on the same episodes. The default is the
+rules that know neither eps nor the error model) on the same episodes. On a time-varying system
+(the paper's) the published three run on its MPC windows (``adaptive_varying``) beside the fixed
+horizons and the own rules "averaged" and "corrected". The default is the
 benchmark of the GAPS/BAPS code: the double integrator, errors accumulating along the window
 ("cumulative"), eps = 0.025, horizons 0..7, seed 0, T = 10^4.
 
@@ -38,6 +40,7 @@ import pandas as pd
 from tqdm import tqdm
 
 import adaptive
+import adaptive_varying
 import experiment
 import ltv_system
 import mpc
@@ -49,7 +52,8 @@ PREDICTIONS = "noise"  # "noise": NOISE_MODEL's errors on the true data; "networ
 NETWORK_DIR = "data/nn_prediction"  # with PREDICTIONS "network": a folder of run_ltv_with_nn_predictions.py
 TRAIN_CHECKPOINTS = ()  # with PREDICTIONS "network": the checkpoints of NETWORK_DIR to run (training steps); () all
 SYSTEM = "double-integrator"  # a system of systems/: time-invariant ones run every controller, the paper's "ltv"
-# (time-varying) runs fixed-<k>, best-fixed and averaged
+# (time-varying) runs fixed-<k>, best-fixed, averaged, corrected, and baps, gaps, gaps-final, self-tuning-lambda
+# on its MPC windows (adaptive_varying)
 NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance", "none"; "full" on time-varying systems
 NOISE_MODEL = "cumulative"  # "cumulative" (the GAPS/BAPS code's), "iid" (the paper's), "growing:P", "regime"; see noise_models
 NOISE_STRENGTHS = (0.025,)  # eps
@@ -93,19 +97,16 @@ def validate(s):
         raise experiment.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
     adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
     if reason is not None:
-        for name in s["CONTROLLERS"]:
-            if name not in adaptive.TIME_VARYING and not name.startswith("fixed-"):
-                raise experiment.ConfigError(
-                    f"CONTROLLERS: {name!r} needs a time-invariant system with the DARE terminal cost (SYSTEM "
-                    f"{s['SYSTEM']!r}: {reason}); this one runs fixed, fixed-<k>, best-fixed and averaged")
+        validate_time_varying(s, reason)
         return
     if s["TERMINAL_COST"] != "dare":
         raise experiment.ConfigError(f"TERMINAL_COST: the controllers of a time-invariant system assume 'dare', "
                                      f"got {s['TERMINAL_COST']!r}")
     experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
-    if "averaged" in s["CONTROLLERS"]:
-        raise experiment.ConfigError("CONTROLLERS: 'averaged' runs on time-varying systems (--system=ltv); a "
-                                     "time-invariant one has least-squares, which also uses every prediction")
+    for name in adaptive.TIME_VARYING_RULES:
+        if name in s["CONTROLLERS"]:
+            raise experiment.ConfigError(f"CONTROLLERS: {name!r} runs on time-varying systems (--system=ltv); a "
+                                         "time-invariant one has least-squares, which also uses every prediction")
     module = experiment.system_module(s)
     if "oracle-statistics" in s["CONTROLLERS"]:
         model, _ = noise_models.parse(s["NOISE_MODEL"])
@@ -115,6 +116,36 @@ def validate(s):
         if missing:
             raise experiment.ConfigError(f"CONTROLLERS: oracle-statistics needs {' and '.join(missing)} "
                                          f"(SYSTEM {s['SYSTEM']!r}, NOISE_MODEL {s['NOISE_MODEL']!r}); leave it out")
+
+
+def validate_time_varying(s, reason):
+    """The controllers of a time-varying system: its own rules, and the published ones on a contracting linear MPC."""
+    runs = adaptive.TIME_VARYING + adaptive_varying.NAMES
+    for name in s["CONTROLLERS"]:
+        if name not in runs and not name.startswith("fixed-"):
+            raise experiment.ConfigError(
+                f"CONTROLLERS: {name!r} needs a time-invariant system with the DARE terminal cost (SYSTEM "
+                f"{s['SYSTEM']!r}: {reason}); this one runs {', '.join(runs)} and fixed-<k>")
+    published = [name for name in s["CONTROLLERS"] if name in adaptive_varying.NAMES]
+    if not published:
+        return
+    backend = system_settings(s)["BACKEND"]
+    if backend != "riccati":
+        raise experiment.ConfigError(f"CONTROLLERS: {published[0]!r} on a time-varying system plays the gains of "
+                                     f"linear MPC (the riccati backend); SYSTEM {s['SYSTEM']!r} runs {backend!r}")
+    trusting = [name for name in published if name in adaptive_varying.DISTURBANCE_ONLY]
+    if trusting and "full" in s["NOISE_TYPES"]:
+        raise experiment.ConfigError(f"NOISE_TYPES: {trusting[0]!r} trusts predicted disturbances only, and 'full' "
+                                     "puts errors in all data: run it with --noise_types=disturbance")
+    if "baps" in published and len(s["HORIZONS"]) < 2:
+        raise experiment.ConfigError("HORIZONS: baps chooses among the horizons and needs at least two")
+    if any(name in adaptive_varying.CONTRACTING for name in published):
+        system, opt = experiment.system_and_opt(system_settings(s), s["EPISODE_LENGTH"])
+        try:
+            adaptive_varying.contraction(adaptive_varying.closed_loop(system, max(s["HORIZONS"]), s["TERMINAL_COST"],
+                                                                      opt))
+        except ValueError as error:
+            raise experiment.ConfigError(f"CONTROLLERS: {published[0]!r} on SYSTEM {s['SYSTEM']!r}: {error}") from None
 
 
 def network_command(s):
@@ -262,7 +293,7 @@ def time_invariant_chunk(s, noise_type, eps):
 
 
 def time_varying_chunk(s, noise_type, eps):
-    """Rows of fixed horizons, the best in hindsight and "averaged" on a time-varying system, every seed.
+    """Rows of fixed horizons, the best in hindsight and the own rules on a time-varying system, every seed.
 
     MPC is the system's own (its backend and TERMINAL_COST), every seed of an episode batched.
     """
@@ -270,16 +301,36 @@ def time_varying_chunk(s, noise_type, eps):
     T, K = s["EPISODE_LENGTH"], max(s["HORIZONS"])
     system, opt = experiment.system_and_opt(sys_s, T)
     names = adaptive.expand(s["CONTROLLERS"], s["HORIZONS"])
-    runs = {}  # name -> per episode, the metrics of every seed
+    runs, played = {}, {}  # name -> per episode, the metrics of every seed (and the horizons BAPS played)
+    published = [name for name in names if name in adaptive_varying.NAMES]
+    if published:
+        window = adaptive_varying.sensitivities(system, K, s["TERMINAL_COST"], opt)
+        made = adaptive_varying.players(published, len(s["HORIZONS"]), K, len(s["SEEDS"]))
     for e in range(s["EPISODES"]):
         seeds = tuple(noise_seed(seed, e) for seed in s["SEEDS"])
+        gains = []
         for k in s["HORIZONS"]:
             predictions = experiment.noisy_predictions(sys_s, system, k, seeds)
             runs.setdefault(f"fixed-{k}", []).append(mpc.evaluate(system, opt, experiment.run_online(
                 sys_s, system, predictions, False)))
-        if "averaged" in names:
-            predictions = adaptive.averaged_predictions(experiment.noisy_predictions(sys_s, system, K, seeds), system)
-            runs.setdefault("averaged", []).append(mpc.evaluate(system, opt, experiment.run_online(
+            if published:
+                gains.append(tuple(g[0, 0] for g in mpc.window_gains(predictions, system.variant, s["TERMINAL_COST"],
+                                                                   opt)))
+        rules = [name for name in names if name in adaptive.TIME_VARYING_RULES]
+        longest = experiment.noisy_predictions(sys_s, system, K, seeds) if rules or published else None
+        if published:
+            cost = np.array([runs[f"fixed-{k}"][e]["cost"][0, 0] for k in s["HORIZONS"]])  # [arms, seeds]
+            what = adaptive_varying.predicted_disturbances(longest)[0, 0]
+            outcomes = adaptive_varying.play(made, published, system, gains, cost, window, what, s["HORIZONS"])
+            for name, (x, u, horizon) in outcomes.items():
+                rollout = mpc.Rollout(x=x[None, None], u=u[None, None], inaccurate_solves=0, failed_solves=0,
+                                      terminal_published=mpc.published_terminal(system, longest, x[None, None],
+                                                                                u[None, None]))
+                runs.setdefault(name, []).append(mpc.evaluate(system, opt, rollout))
+                played.setdefault(name, []).append(horizon)
+        for name in rules:
+            predictions = adaptive.TIME_VARYING_RULES[name](longest, system)
+            runs.setdefault(name, []).append(mpc.evaluate(system, opt, experiment.run_online(
                 sys_s, system, predictions, False)))
     totals = np.array([sum(m["cost"][0, 0] for m in runs[f"fixed-{k}"]) for k in s["HORIZONS"]])  # [horizons, seeds]
     best = np.argmin(np.where(np.isfinite(totals), totals, np.inf), axis=0)  # per seed, in hindsight
@@ -292,13 +343,14 @@ def time_varying_chunk(s, noise_type, eps):
                     k = s["HORIZONS"][best[i]]
                     metrics = runs[f"fixed-{k}"][e]
                 else:
-                    k = K if name == "averaged" else int(name[len("fixed-"):])
                     metrics = runs[name][e]
+                    k = (played[name][e][i][times] if name in played
+                         else K if name in adaptive.TIME_VARYING_RULES else int(name[len("fixed-"):]))
                 rows.append({"controller": name, "noise_type": noise_type, "noise_strength": eps, "seed": seed,
                              "episode": e, "cost": metrics["cost"][0, 0, i], "cost_vs_lqr": np.nan,
                              "opt_cost": metrics["opt_cost"][0, 0, i], "regret": metrics["regret"][0, 0, i],
                              "diverged": bool(metrics["diverged"][0, 0, i])})
-                horizons.append(np.full(times.size, float(k)))
+                horizons.append(np.broadcast_to(np.asarray(k, float), times.shape).copy())
     return rows, {"time": np.tile(times, (len(rows), 1)), "horizon": np.array(horizons)}
 
 

@@ -307,7 +307,74 @@ def test_averaged_predictions_are_the_record_weighted_means_of_what_was_received
             np.testing.assert_allclose(averaged[..., t, tau - t, :], expected, rtol=1e-9, atol=1e-12)
 
 
-def test_averaged_predictions_do_not_read_eps():
+def _flat(system, predictions):
+    """``[..., solve, lookahead, size]``: the layout vectors of ``predictions`` (NaN past the episode)."""
+    dense = predictions.dense()
+    return system.layout.flatten({name: dense[name] for name in ls.FIELDS})
+
+
+def _corrected_by_its_definition(system, received, averaged):
+    """adaptive.corrected_predictions written out with loops over the revealed pairs of each solve."""
+    T, k = received.shape[-3:-1]
+    truth = ls.step_data(system)
+    inside = [(s, j) for s in range(T) for j in range(k) if s + j < T]
+    mixed = np.array(averaged)
+    for t in range(T):
+        revealed = [(s, j) for s, j in inside if s + j < t]
+        for columns in system.layout.slices.values():
+            change = [received[..., s, j, columns] - averaged[..., s, j, columns] for s, j in revealed]
+            missed = [truth[s + j, columns] - averaged[..., s, j, columns] for s, j in revealed]
+            cross = sum(((c * m).sum(axis=-1) for c, m in zip(change, missed)), np.zeros(received.shape[:-3]))
+            square = sum(((c * c).sum(axis=-1) for c in change), np.zeros(received.shape[:-3]))
+            ridge = adaptive.CORRECTED_RIDGE / max(len(revealed), 1)
+            gamma = np.where(square > 0, cross / np.where(square > 0, square * (1 + ridge), 1.0), 0.0)
+            gamma = np.clip(gamma, 0.0, 1.0)[..., None, None]
+            mixed[..., t, :, columns] = averaged[..., t, :, columns] + gamma * (received[..., t, :, columns]
+                                                                              - averaged[..., t, :, columns])
+    w = system.layout.slices["w"]
+    squared = lambda s, j: np.mean((mixed[..., s, j, w] - truth[s + j, w]) ** 2, axis=-1)
+    H = adaptive.CORRECTED_LEVEL_SOLVES
+    level = [np.mean([squared(r, 0) for r in range(max(s - H + 1, 0), s + 1)], axis=0) for s in range(T)]
+    out = np.array(mixed)
+    for t in range(1, T):
+        power = np.mean(truth[:t, w] ** 2)
+        for j in range(min(k, T - t)):
+            lookahead = min(j, t - 1)  # a lookahead not yet revealed takes the farthest one revealed
+            relative = [np.where(level[s] > 0, squared(s, lookahead) / np.where(level[s] > 0, level[s], 1.0), 0.0)
+                        for s in range(t - lookahead)]
+            expected = np.mean(relative, axis=0) * level[t - 1]
+            out[..., t, j, w] = mixed[..., t, j, w] * (power / (power + expected))[..., None]
+    return out
+
+
+@pytest.mark.parametrize("noise_model, noise_types", [("iid", ("full", "disturbance")), ("regime", ("full",)),
+                                                      ("cumulative", ("disturbance",))])
+def test_corrected_predictions_follow_their_definition(noise_model, noise_types):
+    T, k = 9, 4
+    system = ls.make_system(T, 100, "published")
+    predictions = ls.noisy_predictions(system, k, noise_types, (0.3,), (200, 201), noise_model=noise_model)
+    received, averaged = _flat(system, predictions), _flat(system, adaptive.averaged_predictions(predictions, system))
+    corrected = _flat(system, adaptive.corrected_predictions(predictions, system))
+    expected = _corrected_by_its_definition(system, received, averaged)
+    inside = np.isfinite(received)
+    np.testing.assert_array_equal(np.isfinite(corrected), inside)
+    np.testing.assert_allclose(corrected[inside], expected[inside], rtol=1e-9, atol=1e-12)
+    assert not np.allclose(corrected[inside], averaged[inside])  # the rule does more than average
+
+
+def test_corrected_predictions_use_only_the_truths_already_revealed():
+    T, k, t0 = 30, 10, 12
+    system = ls.make_system(T, 100, "published")
+    predictions = ls.noisy_predictions(system, k, ("disturbance",), (0.5,), (200,), noise_model="cumulative")
+    changed = system.__class__(**{**vars(system), "w": np.where(np.arange(T)[:, None] >= t0, 0.0, system.w)})
+    one, other = (_flat(system, adaptive.corrected_predictions(predictions, truth)) for truth in (system, changed))
+    np.testing.assert_array_equal(one[..., :t0 + 1, :, :], other[..., :t0 + 1, :, :])  # solves <= t0 know steps < t0
+    assert not np.allclose(one[..., t0 + 2:, :, :][np.isfinite(one[..., t0 + 2:, :, :])],
+                           other[..., t0 + 2:, :, :][np.isfinite(other[..., t0 + 2:, :, :])])
+
+
+@pytest.mark.parametrize("rule", sorted(adaptive.TIME_VARYING_RULES))
+def test_the_time_varying_rules_do_not_read_eps(rule):
     system = ls.make_system(30, 100, "published")
     draws = noise_models.draws("iid", system, 30, ("full",), (200,))
     errors = np.concatenate([np.zeros((1, 1, 1, 30, 30, draws.columns.start)), draws.solves(0, 30)], axis=-1)
@@ -316,34 +383,42 @@ def test_averaged_predictions_do_not_read_eps():
     for eps, scale in ((0.1, 1.0), (0.5, 0.2)):  # the same predictions declared with two strengths
         predictions = ls.Predictions(base=ls.step_data(system), k=30, layout=system.layout, errors=errors * scale,
                                      scale=np.full((1, 1, 1), eps))
-        out.append(mpc.run_mpc(system, adaptive.averaged_predictions(predictions, system)).u)
+        out.append(mpc.run_mpc(system, adaptive.TIME_VARYING_RULES[rule](predictions, system)).u)
     np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-14)
 
 
-def test_averaged_beats_the_best_fixed_horizon_on_the_paper_system():
+@pytest.mark.parametrize("rule, noise_model, noise_types", [
+    ("averaged", "iid", ("disturbance", "full")), ("averaged", "regime", ("disturbance", "full")),
+    ("corrected", "iid", ("disturbance", "full")), ("corrected", "regime", ("disturbance", "full")),
+    ("corrected", "cumulative", ("disturbance",))])
+def test_the_own_rules_beat_the_best_fixed_horizon_on_the_paper_system(rule, noise_model, noise_types):
     system = ls.make_system(40, 100, "published")
     opt = mpc.solve_opt(system)
     seeds, eps = (200, 201, 202), (0.05, 0.5)
-    for model in ("iid", "regime"):
-        best = np.full((2, 2, 3), np.inf)
-        for k in range(1, 41):
-            predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), eps, seeds, noise_model=model)
-            best = np.minimum(best, mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"])
-        predictions = ls.noisy_predictions(system, 40, ("disturbance", "full"), eps, seeds, noise_model=model)
-        averaged = mpc.evaluate(system, opt, mpc.run_mpc(system, adaptive.averaged_predictions(predictions, system)))
-        assert np.all(averaged["regret"].mean(axis=-1) < best.mean(axis=-1)), model
+    best = np.full((len(noise_types), 2, 3), np.inf)
+    for k in range(1, 41):
+        predictions = ls.noisy_predictions(system, k, noise_types, eps, seeds, noise_model=noise_model)
+        best = np.minimum(best, mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"])
+    predictions = ls.noisy_predictions(system, 40, noise_types, eps, seeds, noise_model=noise_model)
+    own = mpc.evaluate(system, opt, mpc.run_mpc(system, adaptive.TIME_VARYING_RULES[rule](predictions, system)))
+    assert np.all(own["regret"].mean(axis=-1) < best.mean(axis=-1))
 
 
 def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     args = ("--system=ltv", "--terminal_cost=myopic", "--noise_model=iid", "--noise_types=disturbance,full",
-            "--controllers=fixed,best-fixed,averaged", "--horizons=1,5,20", "--episode_length=20",
+            "--controllers=fixed,best-fixed,averaged,corrected", "--horizons=1,5,20", "--episode_length=20",
             "--noise_strengths=0.1", "--seeds=200,201", "--system_seed=100")
     done = _run(tmp_path, *args)
     assert done.returncode == 0, done.stderr
     table = pd.read_csv(tmp_path / "results.csv")
-    assert len(table) == 5 * 2 * 2 and table["cost_vs_lqr"].isna().all()
+    assert len(table) == 6 * 2 * 2 and table["cost_vs_lqr"].isna().all()
     system = ls.make_system(20, 100, "published")
     opt = mpc.solve_opt(system)
+    predictions = ls.noisy_predictions(system, 20, ("disturbance", "full"), (0.1,), (200, 201))
+    for rule, build in adaptive.TIME_VARYING_RULES.items():
+        regret = mpc.evaluate(system, opt, mpc.run_mpc(system, build(predictions, system)))["regret"][:, 0, :]
+        rows = table[table["controller"] == rule].sort_values(["noise_type", "seed"])
+        np.testing.assert_allclose(rows["regret"].to_numpy(), regret.ravel(), rtol=1e-12)
     for k in (1, 5, 20):
         predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), (0.1,), (200, 201))
         regret = mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"][:, 0, :]
@@ -352,15 +427,17 @@ def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     fixed = table[table["controller"].str.startswith("fixed-")].groupby(["noise_type", "seed"])["regret"].min()
     best = table[table["controller"] == "best-fixed"].set_index(["noise_type", "seed"])["regret"]
     np.testing.assert_allclose(best.sort_index().to_numpy(), fixed.sort_index().to_numpy())
-    refused = _run(tmp_path / "x", *args[:4], "--controllers=fixed,baps", "--horizons=1,5")
-    assert refused.returncode == 2 and "CONTROLLERS: 'baps' needs a time-invariant system" in refused.stderr
+    refused = _run(tmp_path / "x", *args[:4], "--controllers=fixed,least-squares", "--horizons=1,5")
+    assert refused.returncode == 2 and "CONTROLLERS: 'least-squares' needs a time-invariant system" in refused.stderr
 
 
 @pytest.mark.parametrize("args, message", [
     (("--controllers=averaged",), "CONTROLLERS: 'averaged' runs on time-varying systems"),
+    (("--controllers=corrected",), "CONTROLLERS: 'corrected' runs on time-varying systems"),
     (("--controllers=fixed-9",), "CONTROLLERS: 'fixed-9'"),
     (("--controllers=exp3",), "CONTROLLERS: 'exp3'"),
-    (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2"), "CONTROLLERS: 'baps' needs a time-invariant system"),
+    (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2"),
+     "CONTROLLERS: 'oracle-statistics' needs a time-invariant system"),
     (("--terminal_cost=myopic",), "TERMINAL_COST: the controllers of a time-invariant system assume 'dare'"),
     (("--noise_model=decaying:0.5",), "oracle-statistics needs the noise model's error_covariance"),
     (("--noise_types=full", "--noise_model=iid"), "NOISE_TYPES: 'full' is not one of"),
@@ -379,12 +456,12 @@ def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refu
         done = _run(tmp_path / f"T{T}", f"--episode_length={T}", "--seeds=0,1")
         assert done.returncode == 0, done.stderr
     paper = _run(tmp_path / "ltv", "--system=ltv", "--terminal_cost=myopic", "--noise_model=iid",
-                 "--noise_types=disturbance,full", "--controllers=fixed,best-fixed,averaged", "--horizons=1,10",
-                 "--episode_length=10", "--noise_strengths=0.01,0.1", "--seeds=200,201")
+                 "--noise_types=disturbance,full", "--controllers=fixed,best-fixed,averaged,corrected",
+                 "--horizons=1,10", "--episode_length=10", "--noise_strengths=0.01,0.1", "--seeds=200,201")
     assert paper.returncode == 0, paper.stderr
     plot = [sys.executable, "plot_adaptive_horizon.py", f"--adaptive_dirs={tmp_path}/T300,{tmp_path}/T900",
             f"--paper_system_dirs={tmp_path}/ltv,{tmp_path}/absent", f"--network_dir={tmp_path}/absent",
-            f"--figure_dir={tmp_path}/fig"]
+            f"--published_dirs={tmp_path}/absent", f"--figure_dir={tmp_path}/fig"]
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert f"skipping {tmp_path}/absent/results.csv" in done.stdout
@@ -393,7 +470,17 @@ def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refu
     (tmp_path / "T900" / "trajectories.npz").write_bytes(b"not an npz")
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "trajectories.npz does not match the checksum" in done.stderr
+    unfixed = _run(tmp_path / "unfixed", "--system=ltv", "--terminal_cost=myopic", "--noise_model=iid",
+                   "--controllers=fixed,averaged", "--horizons=1,10", "--episode_length=10", "--seeds=200")
+    assert unfixed.returncode == 0, unfixed.stderr
+    done = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/T300", f"--paper_system_dirs={tmp_path}/unfixed",
+                                      f"--network_dir={tmp_path}/absent", f"--published_dirs={tmp_path}/absent",
+                                      f"--figure_dir={tmp_path}/unfixed_fig"],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 2 and "unfixed/results.csv has no best-fixed rows" in done.stderr, done.stderr
+    assert not (tmp_path / "unfixed_fig").exists()  # refused before any figure is drawn
     missing = subprocess.run(plot[:2] + [f"--adaptive_dirs={tmp_path}/none", f"--paper_system_dirs={tmp_path}/none",
+                                          f"--published_dirs={tmp_path}/none",
                                           f"--network_dir={tmp_path}/none", f"--figure_dir={tmp_path}/fig"],
                              cwd=ROOT, capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr

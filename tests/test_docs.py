@@ -44,7 +44,9 @@ def test_the_readme_is_short_and_shows_its_figures():
 def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     """The tables make_docs.py regenerates from data, from data of that shape, are the pages' rows."""
     import pandas as pd
+    import pytest
 
+    import experiment
     import make_docs
 
     regrets = [35.7785, 2.18693, 0.268412, 0.0401, 0.00352411, 0.000411622, 4.41639e-05, 4.07402e-06, 3.55114e-07,
@@ -60,9 +62,20 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     adaptive = [pd.DataFrame({"controller": ["fixed-0", "gaps"], "cost_vs_lqr": [1.0, 0.74904]}),
                 pd.DataFrame({"controller": ["fixed-0"], "cost_vs_lqr": [1.0]})]
     assert make_docs.adaptive_table(adaptive) == ["| `fixed-0` | 1.0000 | 1.0000 |", "| `gaps` | 0.7490 | |"]
-    paper = pd.DataFrame({"controller": ["best-fixed", "averaged"] * 2, "noise_type": ["disturbance"] * 2 + ["full"] * 2,
-                          "noise_strength": 0.1, "regret": [0.066744, 0.0064252, 3.3054, 0.053439]})
-    assert make_docs.paper_system_table(paper, (0.1,)) == ["| 0.1 | 0.06674 | 0.006425 | 0.096 | 3.305 | 0.05344 | 0.016 |"]
+    paper = pd.DataFrame({"controller": ["best-fixed", "averaged", "corrected"] * 2,
+                          "noise_type": ["disturbance"] * 3 + ["full"] * 3, "noise_strength": 0.1,
+                          "regret": [0.066744, 0.0064252, 0.00714, 3.3054, 0.053439, 0.05577]})
+    assert make_docs.paper_system_table(paper, (0.1,)) == ["| 0.1 | 0.06674 | 0.096 | 0.11 | 3.305 | 0.016 | 0.017 |"]
+    cumulative = paper[paper["noise_type"] == "disturbance"]
+    assert make_docs.paper_system_table(cumulative, (0.1,)) == ["| 0.1 | 0.06674 | 0.096 | 0.11 |  |  |  |"]
+    with pytest.raises(experiment.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.2"):
+        make_docs.paper_system_table(paper, (0.2,))
+    names = ("best-fixed", "averaged", "corrected", "baps", "gaps", "gaps-final", "self-tuning-lambda")
+    published = pd.DataFrame({"controller": names * 2, "noise_strength": 0.1, "episode": [0] * 7 + [1] * 7,
+                              "regret": [5.0, 15.0, 3.0, 12.0, 0.5, 0.5, 0.7] + [7.0, 16.0, 3.5, 13.0, 0.7, 0.7, 0.5]})
+    assert make_docs.published_methods_table(published, (0.1,)) == ["| 0.1 | 6 | 2.6 | 0.54 | 2.1 | 0.1 | 0.1 | 0.1 |"]
+    with pytest.raises(experiment.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.1 is not a noise strength"):
+        make_docs.published_methods_table(published[published["controller"] != "baps"], (0.1,))
     network = pd.DataFrame({"controller": ["fixed-10", "fixed-100", "best-fixed", "bootstrap-horizon"],
                             "train_steps": 1000, "regret": [40.2012, 0.706875, 0.689607, 1.07952],
                             "diverged": [False, False, False, False], "median_horizon": [10.0, 100.0, 60.0, 52.5]})

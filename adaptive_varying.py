@@ -1,0 +1,301 @@
+"""The published online controllers on a time-varying system: BAPS, GAPS and self-tuning lambda on MPC windows.
+
+``adaptive`` implements BAPS, GAPS and self-tuning lambda-confident control as their papers and
+code state them, for a time-invariant plant: the LQR closed loop ``F``, the feedforward gains
+``M_i = S^-1 B' (F')^i P`` and the contraction ``||F^j|| <= C rho^j``. Here each is written on the
+first-input gains of the system's own MPC windows instead (``mpc.window_gains``), so that they run
+on the paper's time-varying system with its terminal cost:
+
+- the closed loop ``F_t = Ad_t - Bd_t K_t`` of MPC of the longest horizon on the true data, and
+  ``(rho, C)`` with ``||F_{t+j-1} ... F_t|| <= C rho^j`` over the episode's steps t and lags
+  j < 100, rho the decay rate of these products (:func:`contraction`);
+- that window's feedforward with every predicted disturbance 0, ``kff0_t``, its sensitivity to the
+  predicted disturbance of lookahead j, ``G_{t,j} = d kff_t / d w_{t+j}`` (exact: the feedforward
+  is affine in the disturbances), and the Hessian ``H_t`` of its cost in the first input
+  (:func:`sensitivities`). The input that trusts lookahead j by ``theta_j`` is
+  ``u_t = -K_t x_t - kff0_t - sum_j theta_j G_{t,j} what[t, j]``.
+
+The rules, as ``adaptive`` states them, with these in place of their time-invariant counterparts:
+
+- ``baps`` (:class:`Baps`): EXP3 over the arms HORIZONS, each a fixed-horizon MPC (its gains from
+  that horizon's predictions), in batches of ``2 (C/(1-rho))^(2/3) (T/(N log N))^(1/3)`` steps,
+  rate ``(C/(1-rho) N T^2)^(-1/3) (log N)^(2/3)``, loss of a batch its stage costs times
+  ``T / max_k (cost of fixed-k)`` (the published code's scale, from the fixed horizons' costs of
+  the same episode: hindsight), arms drawn by ``numpy.random.default_rng(1).choice``.
+- ``gaps`` (:class:`Gaps`): the trusts ``theta`` from 0, online gradient descent on the scaled
+  stage cost with the gradient through the last ``L = int(log T / (2 log(1/rho)) + 1)`` inputs,
+  rate ``(1-rho)^(5/2) / sqrt(T)``, projected on [0, 1]; ``gaps-final`` replays the final trusts.
+- ``self-tuning-lambda`` (:class:`SelfTuningLambda`): ``theta_j = lambda_t`` for every j,
+  ``lambda_t = clip(sum_s a_s' H_s ahat_s / sum_s ahat_s' H_s ahat_s, 0, 1)`` with
+  ``a_s = sum_j G_{s,j} w_{s+j}`` over the lookaheads of solve s revealed by t (``ahat_s`` with
+  its predictions), 1 until two steps are revealed; the sums are kept between episodes.
+
+On a time-invariant system with the DARE terminal cost these quantities are ``adaptive``'s:
+``K_t = K_lqr``, ``F_t = F``, ``G_{t,j} = M_j``, ``H_t = R + B'PB`` and ``a_s' H_s ahat_s =
+eta_s' B S^-1 B' etahat_s``, so the controllers here reproduce ``adaptive``'s to round-off on the
+GAPS benchmark (tested). GAPS and self-tuning lambda trust predicted disturbances only: they run
+with disturbance errors, not with errors in all data; BAPS runs with either.
+
+A controller is one object per seed that runs that seed's episodes one after another and keeps
+what it learned (:meth:`run`, on an :class:`Episode`); each returns the applied ``x, u``.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import adaptive
+import ltv_system
+import mpc
+
+CONTRACTION_LAGS = 100  # lags j of ||F_{t+j-1} ... F_t|| over which C is taken (adaptive: 100 powers of F)
+UNIT_BATCH = 16  # unit disturbances whose windows are solved together (sensitivities)
+
+
+@dataclass(frozen=True)
+class Sensitivities:
+    """MPC of one horizon on a system's true data, as the trust-based rules read it (module docstring)."""
+
+    K: np.ndarray  # [T, m, n] first-input feedback
+    kff0: np.ndarray  # [T, m] feedforward with every predicted disturbance 0
+    G: np.ndarray  # [T, k, m, n] d kff_t / d w_{t+j} (0 where t + j >= T)
+    H: np.ndarray  # [T, m, m] Hessian of the window cost in its first input
+    F: np.ndarray  # [T, n, n] closed loop Ad_t - Bd_t K_t
+    Bd: np.ndarray  # [T, n, m] discrete input matrices
+
+
+def sensitivities(system, k, terminal_cost="myopic", opt=None):
+    """:class:`Sensitivities` of MPC of horizon k on ``system``'s true data with ``terminal_cost``."""
+    layout, T = system.layout, system.T
+    base = ltv_system.step_data(system)
+    base[:, layout.slices["w"]] = 0.0
+    K, kff0, H = mpc.window_gains(ltv_system.Predictions(base=base, k=k, layout=layout), system.variant,
+                                  terminal_cost, opt, hessians=True)
+    n, columns = layout.n, np.arange(layout.slices["w"].start, layout.slices["w"].stop)
+    units = [(j, e) for j in range(k) for e in range(n)]
+    G = np.zeros((T, k, layout.m, n))
+    for first in range(0, len(units), UNIT_BATCH):
+        batch = units[first: first + UNIT_BATCH]
+        errors = np.zeros((len(batch), T, k, layout.size))
+        for b, (j, e) in enumerate(batch):
+            errors[b, :, j, columns[e]] = 1.0
+        _, kff = mpc.window_gains(ltv_system.Predictions(base=base, k=k, layout=layout, errors=errors, scale=1.0),
+                                  system.variant, terminal_cost, opt)
+        for b, (j, e) in enumerate(batch):
+            G[:, j, :, e] = kff[b] - kff0  # rows t >= T - j stay 0: no step t + j in their window
+    Ad, Bd, _ = ltv_system.discretize(system.A, system.B, system.w, system.variant)
+    return Sensitivities(K=K, kff0=kff0, G=G, H=H, F=Ad - Bd @ K, Bd=Bd)
+
+
+def closed_loop(system, k, terminal_cost="myopic", opt=None):
+    """``F [T, n, n]``: the closed loop ``Ad_t - Bd_t K_t`` of MPC of horizon k on ``system``'s true data."""
+    predictions = ltv_system.Predictions(base=ltv_system.step_data(system), k=k, layout=system.layout)
+    K, _ = mpc.window_gains(predictions, system.variant, terminal_cost, opt)
+    Ad, Bd, _ = ltv_system.discretize(system.A, system.B, system.w, system.variant)
+    return Ad - Bd @ K
+
+
+def contraction(F, lags=CONTRACTION_LAGS):
+    """``(rho, C)`` with ``||F_{t+j-1} ... F_t||_2 <= C rho^j`` over the steps t and lags ``j < lags`` of the episode.
+
+    ``rho`` is the decay rate ``lim_j max_t ||F_{t+j-1} ... F_t||^(1/j)``: for a constant closed loop
+    its spectral radius (Gelfand's formula: ``adaptive.Plant.contraction``'s rho), else estimated at
+    the longest lag the episode holds; C is the largest ratio. The closed loop of a time-varying
+    system may contract although single F_t do not (the paper's published variant: spectral radii
+    up to 1.03, products decaying at 0.92 per step over 99 lags). Raises ValueError when rho >= 1.
+    """
+    T, n = F.shape[0], F.shape[-1]
+    product, norms = np.broadcast_to(np.eye(n), (T, n, n)), [1.0]
+    for j in range(1, min(lags, T + 1)):
+        product = F[j - 1:] @ product[: T - j + 1]  # F_{t+j-1} ... F_t for the steps t <= T - j
+        norms.append(float(np.linalg.norm(product, 2, axis=(-2, -1)).max()))
+    norms = np.array(norms)
+    if np.allclose(F, F[0], rtol=1e-12, atol=1e-14 * np.abs(F[0]).max()):  # constant to round-off
+        rho = float(np.abs(np.linalg.eigvals(F[0])).max())
+    else:
+        rho = float(norms[-1] ** (1.0 / (norms.size - 1))) if norms.size > 1 else 0.0
+    if not rho < 1.0:
+        raise ValueError(f"the closed loop of the longest horizon does not contract (decay rate rho = {rho:.4g} "
+                         ">= 1): BAPS and GAPS need rho < 1")
+    return rho, float(np.max(norms / rho ** np.arange(norms.size)))
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode of one seed as the controllers here see it."""
+
+    system: object  # the true system (ltv_system.LTVSystem), stepped by ltv_system.step
+    K: np.ndarray  # [arms, T, m, n] first-input gains of each arm's fixed-horizon MPC (u = -K x - kff)
+    kff: np.ndarray  # [arms, T, m]
+    cost: np.ndarray  # [arms] the true cost of each arm's fixed-horizon episode
+    window: Sensitivities  # the longest horizon's, on the true data
+    what: np.ndarray = None  # [T, k, n] the predicted disturbances of the longest horizon (GAPS, lambda)
+
+    @property
+    def T(self):
+        return self.system.T
+
+    def scale(self):
+        """The published code's scale of stage costs: ``T / max_k (cost of fixed-k)``."""
+        return self.T / self.cost.max()
+
+    def stage_cost(self, t, x, u):
+        e = x - self.system.xbar[t]
+        return float(e @ self.system.Q[t] @ e + u @ self.system.R[t] @ u)
+
+    def step(self, t, x, u):
+        return ltv_system.step(self.system, t, x, u)
+
+    def feedforward(self, theta):
+        """``[T, m]``: ``kff0_t + sum_j theta[t, j] G_{t,j} what[t, j]`` for trusts ``theta [T, k]``."""
+        return self.window.kff0 + np.einsum("tjmn,tjn,tj->tm", self.window.G, self.what, theta)
+
+    def closed_loop(self, kff):
+        """States ``[T + 1, n]`` and inputs ``[T, m]`` of ``u_t = -K_t x_t - kff_t`` (the longest window's K)."""
+        return mpc._rollout_gains(self.system, self.window.K, kff)
+
+
+class Baps:
+    """EXP3 over the arms in batches (module docstring)."""
+
+    def __init__(self, arms):
+        self.arms = arms
+        self.rng = np.random.default_rng(1)
+        self.y = np.ones(arms)  # EXP3 weights, kept between episodes
+
+    def run(self, episode):
+        T, arms = episode.T, self.arms
+        rho, C = contraction(episode.window.F)
+        growth = C / (1.0 - rho)
+        batch = int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3))
+        rate = (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+        scale = episode.scale()
+        n, m = episode.K.shape[-1], episode.K.shape[-2]
+        x, u, arm_at = np.zeros((T + 1, n)), np.zeros((T, m)), np.zeros(T, int)
+        t = 0
+        while t < T:
+            self.y /= self.y.sum()
+            arm = self.rng.choice(arms, p=self.y)
+            end = min(t + batch, T)
+            loss = 0.0
+            for s in range(t, end):
+                u[s] = -episode.K[arm, s] @ x[s] - episode.kff[arm, s]
+                x[s + 1] = episode.step(s, x[s], u[s])
+                loss += episode.stage_cost(s, x[s], u[s])
+            arm_at[t:end] = arm
+            if not np.isfinite(loss):  # diverged: the rest of the episode is lost (mpc.evaluate flags it)
+                x[end + 1:], u[end:], arm_at[end:] = np.nan, np.nan, arm
+                break
+            if end - t == batch and end < T:  # a full batch is fed back; the last partial one is not
+                self.y[arm] *= np.exp(-rate * scale * loss / self.y[arm])
+            t = end
+        return x, u, arm_at
+
+
+class Gaps:
+    """Online gradient descent on per-lookahead trusts (module docstring)."""
+
+    def __init__(self, k):
+        self.theta = np.zeros(k)  # kept between episodes
+        self.final = None
+
+    def run(self, episode):
+        T, w = episode.T, episode.window
+        rho, _ = contraction(w.F)
+        rate = (1.0 - rho) ** 2.5 / np.sqrt(T)
+        L = int(np.log(T) / (2.0 * np.log(1.0 / rho)) + 1)
+        scale = 2.0 * episode.scale()
+        Phi = -np.einsum("tjmn,tjn->tmj", w.G, episode.what)  # du_t / dtheta [T, m, k]
+        system = episode.system
+        n = w.F.shape[-1]
+        x, u = np.zeros((T + 1, n)), np.zeros((T, Phi.shape[1]))
+        thetas = np.zeros((T, self.theta.size))
+        theta = self.theta.copy()
+        recent = []  # dx_t / dtheta through each of the last L inputs, [n, k] each
+        for t in range(T):
+            S = sum(recent) if recent else np.zeros((n, theta.size))
+            thetas[t] = theta
+            u[t] = -w.K[t] @ x[t] - w.kff0[t] + Phi[t] @ theta
+            e = x[t] - system.xbar[t]
+            gradient = scale * (S.T @ (system.Q[t] @ e) + (Phi[t] - w.K[t] @ S).T @ (system.R[t] @ u[t]))
+            x[t + 1] = episode.step(t, x[t], u[t])
+            recent = ([w.F[t] @ c for c in recent] + [w.Bd[t] @ Phi[t]])[-L:]
+            theta = np.clip(theta - rate * gradient, 0.0, 1.0)
+        self.theta = self.final = theta
+        return x, u, thetas
+
+
+class SelfTuningLambda:
+    """One trust for all predictions, follow-the-leader (module docstring)."""
+
+    def __init__(self, k):
+        self.kept = (0.0, 0.0)  # the sums of the episodes before (adaptive.leader_trusts)
+
+    def run(self, episode):
+        T, w = episode.T, episode.window
+        k = w.G.shape[1]
+        steps = np.arange(T)[:, None] + np.arange(k)[None, :]
+        truth = np.where((steps < T)[..., None], episode.system.w[np.minimum(steps, T - 1)], 0.0)  # [T, k, n]
+        a = np.cumsum(np.einsum("tjmn,tjn->jtm", w.G, truth), axis=0)  # [d - 1, T, m]: lookaheads < d
+        ahat = np.cumsum(np.einsum("tjmn,tjn->jtm", w.G, episode.what), axis=0)
+        inner = np.einsum("dtm,tmq,dtq->dt", a, w.H, ahat)  # [k, T]
+        square = np.einsum("dtm,tmq,dtq->dt", ahat, w.H, ahat)
+        lam, self.kept = adaptive.leader_trusts(inner, square, self.kept)
+        x, u = episode.closed_loop(episode.feedforward(np.broadcast_to(lam[:, None], (T, k))))
+        return x, u, lam
+
+
+REGISTRY = {"baps": Baps, "gaps": Gaps, "self-tuning-lambda": SelfTuningLambda}  # name -> class
+NAMES = tuple(REGISTRY) + ("gaps-final",)  # CONTROLLERS of a time-varying system played here
+DISTURBANCE_ONLY = ("gaps", "gaps-final", "self-tuning-lambda")  # trust predicted disturbances: no "full" errors
+CONTRACTING = ("baps", "gaps", "gaps-final")  # need rho < 1 (their batch, rate and buffer)
+
+
+def predicted_disturbances(predictions):
+    """``[..., T, k, n]``: the disturbance every solve of ``predictions`` predicts at each lookahead, 0 past T."""
+    T, k, columns = predictions.T, predictions.k, predictions.layout.slices["w"]
+    block = predictions.block(0, T)
+    out = np.zeros(predictions.batch_shape + (T, k, predictions.layout.n))
+    for j in range(k):
+        active = block.active(j)
+        out[..., :active, j, :] = block.flat_offset(j)[..., columns]
+    return out
+
+
+def players(names, arms, k, seeds):
+    """``{name: [a controller per seed]}`` for the ``names`` of :data:`NAMES` ("gaps-final" brings "gaps")."""
+    made = {}
+    for name in names:
+        for one in (("gaps",) if name == "gaps-final" else (name,)):
+            if one not in made:
+                made[one] = [REGISTRY[one](arms) if one == "baps" else REGISTRY[one](k) for _ in range(seeds)]
+    return made
+
+
+def play(made, names, system, gains, cost, window, what, horizons):
+    """One episode of every seed for each of ``names``: ``{name: (x [S, T+1, n], u [S, T, m], horizon [S, T])}``.
+
+    ``made``: :func:`players` (they learn from this episode); ``gains``: per arm, ``(K [S, T, m, n],
+    kff [S, T, m])`` of its fixed-horizon MPC; ``cost [arms, S]`` those episodes' true costs;
+    ``window``: :func:`sensitivities` of the longest horizon; ``what [S, T, k, n]`` its predicted
+    disturbances; ``horizons``: the arms' horizons. ``horizon`` is the one in force (BAPS), else NaN.
+    """
+    K = np.stack([g[0] for g in gains], axis=1)  # [S, arms, T, m, n]
+    kff = np.stack([g[1] for g in gains], axis=1)
+    out = {name: ([], [], []) for name in names}
+    with np.errstate(over="ignore", invalid="ignore"):
+        for i in range(K.shape[0]):
+            episode = Episode(system=system, K=K[i], kff=kff[i], cost=cost[:, i], window=window, what=what[i])
+            for name, controllers in made.items():
+                x, u, choice = controllers[i].run(episode)
+                runs = [(name, x, u)]
+                if name == "gaps" and "gaps-final" in names:
+                    final = np.broadcast_to(controllers[i].final, (system.T, window.G.shape[1]))
+                    runs.append(("gaps-final", *episode.closed_loop(episode.feedforward(final))))
+                for played, x, u in runs:
+                    if played not in out:
+                        continue
+                    horizon = np.asarray(horizons, float)[choice] if played == "baps" else np.full(system.T, np.nan)
+                    for values, part in zip(out[played], (x, u, horizon)):
+                        values.append(part)
+    return {name: tuple(np.array(values) for values in parts) for name, parts in out.items()}
