@@ -302,6 +302,16 @@ def cost_scale(episode):
     return episode.T / max(episode.fixed_cost(k) for k in range(episode.K + 1))
 
 
+def baps_schedule(rho, C, arms, T):
+    """BAPS's batch length and EXP3 rate for ``||F^j|| <= C rho^j``, ``arms`` horizons and T steps (module docstring).
+
+    The batch is at least one step (the formula can round to 0 for a closed loop that contracts fast).
+    """
+    growth = C / (1.0 - rho)
+    batch = max(1, int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3)))
+    return batch, (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+
+
 class Baps:
     """EXP3 over the horizons 0..K in batches (module docstring)."""
 
@@ -312,10 +322,7 @@ class Baps:
 
     def run(self, episode):
         p, T, arms = episode.plant, episode.T, self.arms
-        rho, C = p.contraction()
-        growth = C / (1.0 - rho)
-        batch = int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3))
-        rate = (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+        batch, rate = baps_schedule(*p.contraction(), arms, T)
         scale = cost_scale(episode)
         # Within a batch the state is that of the arm's fixed horizon run from 0, y_t, plus the
         # response to the difference at the batch's start: x_t = y_t + F^(t - t0) (x_t0 - y_t0).

@@ -165,10 +165,7 @@ class Baps:
 
     def run(self, episode):
         T, arms = episode.T, self.arms
-        rho, C = contraction(episode.window.F)
-        growth = C / (1.0 - rho)
-        batch = int(2 * growth ** (2 / 3) * (T / (arms * np.log(arms))) ** (1 / 3))
-        rate = (growth * arms * T ** 2) ** (-1 / 3) * np.log(arms) ** (2 / 3)
+        batch, rate = adaptive.baps_schedule(*contraction(episode.window.F), arms, T)
         scale = episode.scale()
         n, m = episode.K.shape[-1], episode.K.shape[-2]
         x, u, arm_at = np.zeros((T + 1, n)), np.zeros((T, m)), np.zeros(T, int)

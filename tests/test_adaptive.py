@@ -501,3 +501,9 @@ def test_growing_and_regime_errors_scale_the_published_draws():
     assert not covariance[0, 1].any()
     with pytest.raises(ValueError, match="needs its p"):
         noise_models.parse("growing")
+
+
+def test_the_baps_batch_is_at_least_one_step():
+    batch, rate = adaptive.baps_schedule(0.0, 1.0, 100, 10)  # the formula rounds to 0 steps here
+    assert batch == 1 and rate == pytest.approx((100 * 10 ** 2) ** (-1 / 3) * np.log(100) ** (2 / 3))
+    assert adaptive.baps_schedule(0.76, 7.1, 8, 10_000)[0] == int(2 * (7.1 / 0.24) ** (2 / 3) * (10_000 / (8 * np.log(8))) ** (1 / 3))
