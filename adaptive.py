@@ -665,17 +665,9 @@ def _window_values(predictions):
     return values, inside
 
 
-def _revealed_sums(values, inside):
-    """``[..., T]``: at every solve t, the sum of ``values [..., T, k]`` over the pairs (solve s, lookahead j) revealed by then.
-
-    The prediction solve s made of step s + j is revealed (its truth known) once that step has
-    passed, at solve s + j + 1.
-    """
-    T, k = inside.shape
-    by_solve = np.zeros(values.shape[:-2] + (T + k,))
-    for j in range(k):
-        by_solve[..., j + 1: j + 1 + T] += np.where(inside[:, j], values[..., :, j], 0.0)
-    return np.cumsum(by_solve, axis=-1)[..., :T]
+def _before(values):
+    """``[..., T]``: at every solve t, the sum of ``values [..., T]`` (one per solve) over the solves s < t."""
+    return np.concatenate([np.zeros(values.shape[:-1] + (1,)), np.cumsum(values, axis=-1)[..., :-1]], axis=-1)
 
 
 def _revealed_means(values, inside):
@@ -702,11 +694,13 @@ def corrected_predictions(predictions, system):
     (:func:`averaged_predictions`), for every data field of the layout:
 
     - the mix ``C = M + gamma (L - M)``, gamma the least-squares coefficient of the revealed truths
-      on L - M over every revealed pair of that field (``(truth - M)`` on ``(L - M)``, pooled over
-      lookaheads and entries, clipped to [0, 1], with a ridge of CORRECTED_RIDGE pairs towards 0).
-      Errors drawn afresh at every solve give gamma = 0 (the average); errors shared by the solves
-      (the "cumulative" model: each older prediction is the newer one plus errors already
-      revealed) give gamma = 1 (the newest);
+      on L - M (``(truth - M)`` on ``(L - M)``, pooled over the entries of the field, clipped to
+      [0, 1], with a ridge of CORRECTED_RIDGE pairs towards 0) over the lookahead-0 pairs of the
+      solves s < t: each solve's prediction of its own step, revealed one step later, the pair with
+      the least error still to come (pooled over every lookahead, gamma's estimate within a
+      100-step episode averaged 0.6-0.76 where it should be 1). Errors drawn afresh at every solve
+      give gamma = 0 (the average); errors shared by the solves (the "cumulative" model: each older
+      prediction is the newer one plus errors already revealed) give gamma = 1 (the newest);
     - for the disturbance ``w`` only, the trust ``theta_j = P / (P + m_j)`` of lookahead j: P the
       mean square of the revealed disturbances (which are taken to be centred), m_j the mean
       squared error of C at lookahead j predicted as the error level of solve t - 1 times the
@@ -726,11 +720,11 @@ def corrected_predictions(predictions, system):
     T, k = inside.shape
     steps = np.minimum(np.arange(T)[:, None] + np.arange(k), T - 1)
     truth = ltv_system.step_data(system)[steps]  # [T, k, size]
-    pairs = _revealed_sums(np.ones((T, k)), inside)
+    pairs = np.arange(T)  # the lookahead-0 pairs revealed by solve t
     out = mean.copy()
     for field, columns in predictions.layout.slices.items():
         change, missed = latest[..., columns] - mean[..., columns], truth[..., columns] - mean[..., columns]
-        cross, square = (_revealed_sums((change * other).sum(axis=-1), inside) for other in (missed, change))
+        cross, square = (_before((change[..., 0, :] * other[..., 0, :]).sum(axis=-1)) for other in (missed, change))
         gamma = np.divide(cross, square * (1.0 + CORRECTED_RIDGE / np.maximum(pairs, 1.0)),
                           out=np.zeros_like(cross), where=square > 0)
         mixed = mean[..., columns] + np.clip(gamma, 0.0, 1.0)[..., :, None, None] * change

@@ -317,10 +317,9 @@ def _corrected_by_its_definition(system, received, averaged):
     """adaptive.corrected_predictions written out with loops over the revealed pairs of each solve."""
     T, k = received.shape[-3:-1]
     truth = ls.step_data(system)
-    inside = [(s, j) for s in range(T) for j in range(k) if s + j < T]
     mixed = np.array(averaged)
     for t in range(T):
-        revealed = [(s, j) for s, j in inside if s + j < t]
+        revealed = [(s, 0) for s in range(t)]  # each solve's prediction of its own step, revealed one step later
         for columns in system.layout.slices.values():
             change = [received[..., s, j, columns] - averaged[..., s, j, columns] for s, j in revealed]
             missed = [truth[s + j, columns] - averaged[..., s, j, columns] for s, j in revealed]
