@@ -117,6 +117,7 @@ def contraction(F, lags=CONTRACTION_LAGS):
     if not rho < 1.0:
         raise ValueError(f"the closed loop of the longest horizon does not contract (decay rate rho = {rho:.4g} "
                          ">= 1): BAPS and GAPS need rho < 1")
+    rho = max(rho, np.finfo(float).eps)  # a closed loop that reaches 0 (deadbeat): the bound still holds
     return rho, float(np.max(norms / rho ** np.arange(norms.size)))
 
 

@@ -123,6 +123,8 @@ def test_the_contraction_bounds_every_product_and_refuses_growth():
         assert np.linalg.norm(product, 2) <= C * rho ** j * (1 + 1e-12)
     with pytest.raises(ValueError, match="does not contract"):
         av.contraction(np.broadcast_to(1.1 * np.eye(2), (10, 2, 2)))
+    rho, C = av.contraction(np.zeros((10, 2, 2)))  # deadbeat: every product of two or more steps is 0
+    assert 0 < rho < 1e-15 and C == 1.0
 
 
 def _run(tmp_path, *args):
