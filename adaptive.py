@@ -745,7 +745,7 @@ def _disturbance_trust(predicted, truth, inside):
     level = (first[..., solves + 1] - first[..., oldest]) / (solves + 1 - oldest)  # [..., T] per solve
     relative = np.divide(squared, level[..., :, None], out=np.zeros_like(squared), where=level[..., :, None] > 0)
     expected = _revealed_means(relative, inside) * level[..., np.maximum(solves - 1, 0)][..., :, None]
-    power = np.concatenate([[0.0], np.cumsum((truth[:, 0] ** 2).mean(axis=-1))])[:T] / np.maximum(solves, 1)
+    power = _before((truth[:, 0] ** 2).mean(axis=-1)) / np.maximum(solves, 1)  # revealed disturbances' mean square
     total = power[:, None] + expected
     trust = np.divide(power[:, None], total, out=np.ones_like(total), where=total > 0)
     return np.where(solves[:, None] >= 1, trust, 1.0)

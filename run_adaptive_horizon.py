@@ -292,6 +292,11 @@ def time_invariant_chunk(s, noise_type, eps):
     return rows, {name: np.array(values) for name, values in trace.items()}
 
 
+def _rollout(system, predictions, x, u):
+    """``mpc.Rollout`` of the closed loops ``x, u`` run on ``predictions`` (the terminal cost their last solve predicts)."""
+    return mpc.Rollout(x=x, u=u, terminal_published=mpc.published_terminal(system, predictions, x, u))
+
+
 def time_varying_chunk(s, noise_type, eps):
     """Rows of fixed horizons, the best in hindsight and the own rules on a time-varying system, every seed.
 
@@ -311,11 +316,14 @@ def time_varying_chunk(s, noise_type, eps):
         gains = []
         for k in s["HORIZONS"]:
             predictions = experiment.noisy_predictions(sys_s, system, k, seeds)
-            runs.setdefault(f"fixed-{k}", []).append(mpc.evaluate(system, opt, experiment.run_online(
-                sys_s, system, predictions, False)))
-            if published:
-                gains.append(tuple(g[0, 0] for g in mpc.window_gains(predictions, system.variant, s["TERMINAL_COST"],
-                                                                   opt)))
+            if published:  # the gains the published controllers play (riccati: the system's MPC), run once
+                K_k, kff_k = mpc.window_gains(predictions, system.variant, s["TERMINAL_COST"], opt)
+                gains.append((K_k[0, 0], kff_k[0, 0]))
+                with np.errstate(over="ignore", invalid="ignore"):
+                    rollout = _rollout(system, predictions, *mpc._rollout_gains(system, K_k, kff_k))
+            else:
+                rollout = experiment.run_online(sys_s, system, predictions, False)
+            runs.setdefault(f"fixed-{k}", []).append(mpc.evaluate(system, opt, rollout))
         rules = [name for name in names if name in adaptive.TIME_VARYING_RULES]
         longest = experiment.noisy_predictions(sys_s, system, K, seeds) if rules or published else None
         if published:
@@ -323,9 +331,8 @@ def time_varying_chunk(s, noise_type, eps):
             what = adaptive_varying.predicted_disturbances(longest)[0, 0]
             outcomes = adaptive_varying.play(made, published, system, gains, cost, window, what, s["HORIZONS"])
             for name, (x, u, horizon) in outcomes.items():
-                rollout = mpc.Rollout(x=x[None, None], u=u[None, None], inaccurate_solves=0, failed_solves=0,
-                                      terminal_published=mpc.published_terminal(system, longest, x[None, None],
-                                                                                u[None, None]))
+                with np.errstate(over="ignore", invalid="ignore"):
+                    rollout = _rollout(system, longest, x[None, None], u[None, None])
                 runs.setdefault(name, []).append(mpc.evaluate(system, opt, rollout))
                 played.setdefault(name, []).append(horizon)
         for name in rules:
