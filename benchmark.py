@@ -71,6 +71,7 @@ import numpy as np
 import pandas as pd
 
 import experiment
+from harness import config, store
 import ltv_system
 import mpc
 import run_ltv_dynamic_regret_curve_analysis as curve
@@ -103,22 +104,22 @@ OUT_DIR = "data/benchmark"  # output folder
 
 
 def validate(s):
-    experiment.check_numbers("REPEATS", s["REPEATS"], 1, integer=True)
-    experiment.check_numbers("CVXPY_HORIZONS", s["CVXPY_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
-    experiment.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
-    experiment.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
-    experiment.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
-    experiment.check_numbers("BATCHED_SEEDS", s["BATCHED_SEEDS"], 0, integer=True)
-    experiment.check_numbers("BATCHED_GRID_WORKERS", s["BATCHED_GRID_WORKERS"], 0, integer=True)
-    experiment.check_numbers("NONLINEAR_GAMMA", s["NONLINEAR_GAMMA"], -math.inf)
-    experiment.check_numbers("THREAD_COUNTS", s["THREAD_COUNTS"], 0, integer=True)
-    experiment.check_numbers("THREAD_STEPS", s["THREAD_STEPS"], 1, 10**6, integer=True)
-    experiment.check_numbers("LONG_EPISODE_LENGTH", s["LONG_EPISODE_LENGTH"], 0, integer=True)
-    experiment.check_numbers("LONG_SEEDS", s["LONG_SEEDS"], 1, integer=True)
-    experiment.check_numbers("PARALLEL_WORKERS", s["PARALLEL_WORKERS"], 2, integer=True)
-    experiment.check_numbers("PARALLEL_HORIZONS", s["PARALLEL_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
-    experiment.check_numbers("PARALLEL_SEEDS", s["PARALLEL_SEEDS"], 0, integer=True)
-    experiment.check_numbers("ADAPTIVE_LENGTH", s["ADAPTIVE_LENGTH"], 0, integer=True)
+    config.check_numbers("REPEATS", s["REPEATS"], 1, integer=True)
+    config.check_numbers("CVXPY_HORIZONS", s["CVXPY_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
+    config.check_numbers("CVXPY_NOISE_STRENGTH", s["CVXPY_NOISE_STRENGTH"], 0.0)
+    config.check_numbers("CONSTRAINED_HORIZONS", s["CONSTRAINED_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
+    config.check_numbers("CONSTRAINED_U_MAX", s["CONSTRAINED_U_MAX"], 1e-9)
+    config.check_numbers("BATCHED_SEEDS", s["BATCHED_SEEDS"], 0, integer=True)
+    config.check_numbers("BATCHED_GRID_WORKERS", s["BATCHED_GRID_WORKERS"], 0, integer=True)
+    config.check_numbers("NONLINEAR_GAMMA", s["NONLINEAR_GAMMA"], -math.inf)
+    config.check_numbers("THREAD_COUNTS", s["THREAD_COUNTS"], 0, integer=True)
+    config.check_numbers("THREAD_STEPS", s["THREAD_STEPS"], 1, 10**6, integer=True)
+    config.check_numbers("LONG_EPISODE_LENGTH", s["LONG_EPISODE_LENGTH"], 0, integer=True)
+    config.check_numbers("LONG_SEEDS", s["LONG_SEEDS"], 1, integer=True)
+    config.check_numbers("PARALLEL_WORKERS", s["PARALLEL_WORKERS"], 2, integer=True)
+    config.check_numbers("PARALLEL_HORIZONS", s["PARALLEL_HORIZONS"], 1, grid.EPISODE_LENGTH, integer=True)
+    config.check_numbers("PARALLEL_SEEDS", s["PARALLEL_SEEDS"], 0, integer=True)
+    config.check_numbers("ADAPTIVE_LENGTH", s["ADAPTIVE_LENGTH"], 0, integer=True)
 
 
 def training_rates(s):
@@ -256,7 +257,7 @@ def parallel_sweep(s):
             t0 = time.perf_counter()
             grid.main(args + [f"--workers={workers}", f"--out_dir={tmp}/{workers}"])
             seconds[workers] = time.perf_counter() - t0
-            files[workers] = [experiment.file_digest(f"{tmp}/{workers}/{name}") for name in ("results.csv", "trajectories.npz")]
+            files[workers] = [store.file_digest(f"{tmp}/{workers}/{name}") for name in ("results.csv", "trajectories.npz")]
     n = s["PARALLEL_WORKERS"]
     ratio = seconds[1] / seconds[n]
     same = files[1] == files[n]
@@ -309,8 +310,8 @@ def adaptive_controllers(T):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     riccati, general = [], []
     for _ in range(s["REPEATS"]):
         for entry_path, times in ((True, riccati), (False, general)):  # the 2x2 entry path, then the general one
@@ -404,8 +405,8 @@ def main(argv=None):
         {"measurement": "speed-up (cvxpy / riccati)", "value": cvxpy_grid / best},
         {"measurement": "max |u_riccati - u_cvxpy| on the sample", "value": max_du},
     ]), sampled], ignore_index=True)
-    experiment.write_table(table, f"{s['OUT_DIR']}/results.csv")
-    experiment.write_settings(s["OUT_DIR"], __file__, s, started, experiment.now())
+    store.write_table(table, f"{s['OUT_DIR']}/results.csv")
+    store.write_settings(s["OUT_DIR"], __file__, s, started, store.now())
     print(f"riccati: default grid ({n_episodes * len(grid.HORIZONS)} episodes) in {best:.2f} s wall "
           f"(best of {s['REPEATS']}: {', '.join(f'{r:.2f}' for r in riccati)} s); on the general path instead of "
           f"the 2x2 entries {min(general):.2f} s")

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-import experiment
+from harness import config, store
 
 # -----------------------------------------------------------------------------------------------
 FIGURES = ("regret_heatmap_disturbance_regret", "regret_curve_disturbance_regret", "per_step_error",
@@ -50,8 +50,8 @@ NO_HORIZON = 100.0  # a best horizon whose mean regret exceeds this multiple of 
 
 
 def validate(s):
-    experiment.check_numbers("WIDTH", s["WIDTH"], 100, integer=True)
-    experiment.check_numbers("BEST_HORIZON_STRENGTHS", s["BEST_HORIZON_STRENGTHS"], 0.0)
+    config.check_numbers("WIDTH", s["WIDTH"], 100, integer=True)
+    config.check_numbers("BEST_HORIZON_STRENGTHS", s["BEST_HORIZON_STRENGTHS"], 0.0)
 
 
 def published_table(table):
@@ -92,7 +92,7 @@ def best_horizon_table(best, opt_cost, strengths):
     for eps in strengths:
         at = best[np.isclose(best["noise_strength"], eps)].set_index("noise_type")
         if set(at.index) != {"disturbance", "full"}:
-            raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of both settings "
+            raise config.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of both settings "
                                          f"in {BEST_HORIZON_DIR}")
         row = "| " + " | ".join([f"{eps:g}", *cells(at.loc["disturbance"]), *cells(at.loc["full"])]) + " |"
         rows.append(row.replace("|  |", "| |"))  # an empty cell as the pages write it
@@ -129,7 +129,7 @@ def paper_system_table(table, strengths):
             at = {name: mean.get((setting, s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
                   for name in names}
             if any(value is None for value in at.values()) or not at:
-                raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of every setting, "
+                raise config.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength of every setting, "
                                              f"with {', '.join(names)}, in the paper-system folders")
             cells += [f"{at['best-fixed']:.4g}"] + [f"{at[name] / at['best-fixed']:.2g}" for name in _PAPER_RULES]
         rows.append("| " + " | ".join(cells) + " |")
@@ -148,7 +148,7 @@ def published_methods_table(table, strengths):
         at = {name: mean.get((s, name)) for s in table["noise_strength"].unique() if np.isclose(s, eps)
               for name in ("best-fixed",) + _PUBLISHED_COLUMNS}
         if not at or any(value is None for value in at.values()):
-            raise experiment.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength, with every controller "
+            raise config.ConfigError(f"BEST_HORIZON_STRENGTHS: {eps} is not a noise strength, with every controller "
                                          f"of {', '.join(_PUBLISHED_COLUMNS)}, of the published-methods folders")
         rows.append("| " + " | ".join([f"{eps:g}", f"{at['best-fixed']:.4g}"]
                                       + [f"{at[name] / at['best-fixed']:.2g}" for name in _PUBLISHED_COLUMNS]) + " |")
@@ -188,15 +188,15 @@ def copy_figures(s):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    grid = experiment.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", ("noise_strength", "horizon", "regret"),
+    s = config.configure(globals(), argv, validate)
+    grid = store.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", ("noise_strength", "horizon", "regret"),
                                  "run_ltv_with_param_noise.py")
-    best = experiment.read_table(Path(s["BEST_HORIZON_DIR"]) / "k_star.csv",
+    best = store.read_table(Path(s["BEST_HORIZON_DIR"]) / "k_star.csv",
                                  ("noise_type", "noise_strength", "k_star", "k_star_p10", "k_star_p90", "gain",
                                   "regret_at_k_star"), "run_best_horizon.py")
-    adaptive = [experiment.read_table(Path(folder) / "results.csv", ("controller", "cost_vs_lqr"),
+    adaptive = [store.read_table(Path(folder) / "results.csv", ("controller", "cost_vs_lqr"),
                                       "run_adaptive_horizon.py") for folder in s["ADAPTIVE_DIRS"]]
-    network = experiment.read_table(Path(s["NN_DIR"]) / "results.csv",
+    network = store.read_table(Path(s["NN_DIR"]) / "results.csv",
                                     ("train_steps", "horizon", "regret", "diverged", "mae"),
                                     "run_ltv_with_nn_predictions.py")
     opt_cost = float(grid["opt_cost"].iloc[0])
@@ -209,7 +209,7 @@ def main(argv=None):
         if not path.is_file():
             print(f"skipping {path}: it does not exist (`make adaptive` makes it)")
             continue
-        table = experiment.read_table(path, ("controller", "noise_type", "noise_strength", "regret"),
+        table = store.read_table(path, ("controller", "noise_type", "noise_strength", "regret"),
                                       "run_adaptive_horizon.py")
         tables.append(("results.md", f"the paper's system, {folder}",
                        paper_system_table(table, s["BEST_HORIZON_STRENGTHS"])))
@@ -218,12 +218,12 @@ def main(argv=None):
         if not path.is_file():
             print(f"skipping {path}: it does not exist (`make adaptive` makes it)")
             continue
-        table = experiment.read_table(path, ("controller", "noise_strength", "regret"), "run_adaptive_horizon.py")
+        table = store.read_table(path, ("controller", "noise_strength", "regret"), "run_adaptive_horizon.py")
         rows = published_methods_table(table, s["BEST_HORIZON_STRENGTHS"])
         tables.append(("results.md", f"the published methods, {folder}", rows))
     path = Path(s["NETWORK_ADAPTIVE_DIR"]) / "results.csv"
     if path.is_file():
-        table = experiment.read_table(path, ("controller", "train_steps", "regret", "diverged", "median_horizon"),
+        table = store.read_table(path, ("controller", "train_steps", "regret", "diverged", "median_horizon"),
                                       "run_adaptive_horizon.py")
         tables.append(("results.md", "the network's predictions", network_table(table)))
     else:

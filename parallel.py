@@ -35,7 +35,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-import experiment
+from harness import config
 
 RETRIES = 3  # a chunk whose worker dies, or that raises, is computed again up to this many times
 CONNECT_TIMEOUT = 5  # seconds to reach a SCHEDULER before it is refused as unreachable
@@ -45,9 +45,9 @@ ROOT = Path(__file__).resolve().parent  # the repository: remote workers need it
 
 def check(s):
     """WORKERS an integer >= 0, and not given (other than 0, auto) together with a SCHEDULER."""
-    experiment.check_numbers("WORKERS", s["WORKERS"], 0, integer=True)
+    config.check_numbers("WORKERS", s["WORKERS"], 0, integer=True)
     if s["SCHEDULER"] and s["WORKERS"]:
-        raise experiment.ConfigError(
+        raise config.ConfigError(
             f"WORKERS: --workers={s['WORKERS']} together with --scheduler={s['SCHEDULER']}: a running cluster has "
             "the workers it was started with; leave --workers=0 (auto) with --scheduler, or give --scheduler= for none")
 
@@ -181,7 +181,7 @@ def _connect(address):
         client = Client(address, timeout=CONNECT_TIMEOUT)
     except Exception as error:  # refused, timed out, or not an address: all the user's input
         why = " ".join(str(error).split())[:120] or type(error).__name__
-        raise experiment.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
+        raise config.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
                                      f"{CONNECT_TIMEOUT} s ({why}); start one with `dask scheduler`, or give "
                                      "--scheduler= to run without one") from None
     try:
@@ -189,7 +189,7 @@ def _connect(address):
     except Exception as error:
         client.close()
         why = f"{type(error).__name__}: {' '.join(str(error).split())[:120]}"
-        raise experiment.ConfigError(f"SCHEDULER: the workers of {address} cannot import this repository's modules "
+        raise config.ConfigError(f"SCHEDULER: the workers of {address} cannot import this repository's modules "
                                      f"({why}); start them with PYTHONPATH={ROOT} dask worker {address}") from None
     return client
 
@@ -200,7 +200,7 @@ def connect(s):
     if s["SCHEDULER"]:
         try:
             cluster.client = _connect(s["SCHEDULER"])
-        except experiment.ConfigError as error:
+        except config.ConfigError as error:
             print(f"error: {error}", file=sys.stderr)
             raise SystemExit(2) from None
     return cluster

@@ -41,7 +41,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-import experiment
+from harness import config, store
 import mpc
 import plotting
 
@@ -120,7 +120,7 @@ def plot_costs(tables, figure_dir):
 def plot_choices(folder_and_table, figure_dir):
     """What BAPS, the plug-in rule, GAPS and self-tuning lambda chose over the longest episode."""
     folder, full, table = folder_and_table
-    arrays = experiment.read_arrays(folder, ("time", "horizon", "trust"), len(full), "run_adaptive_horizon.py")
+    arrays = store.read_arrays(folder, ("time", "horizon", "trust"), len(full), "run_adaptive_horizon.py")
     first = table.iloc[0]
     pick = {name: full.index[(full["controller"] == name) & (full["noise_type"] == first["noise_type"])
                              & (full["noise_strength"] == first["noise_strength"]) & (full["seed"] == first["seed"])
@@ -214,7 +214,7 @@ def plot_published(tables, figure_dir):
 
 def plot_network(folder, table, figure_dir):
     """Regret against the training steps of the network: best-fixed, k = 10, the largest k, the rule."""
-    arrays = experiment.read_arrays(folder, ("horizon",), len(table), "run_adaptive_horizon.py")
+    arrays = store.read_arrays(folder, ("horizon",), len(table), "run_adaptive_horizon.py")
     largest = max(int(name[len("fixed-"):]) for name in table["controller"] if name.startswith("fixed-"))
     lines = [("best-fixed", "best fixed horizon in hindsight", {"color": "black", "lw": 1.2}),
              ("fixed-10", "k = 10", {"color": "grey", "lw": 0.8}),
@@ -263,29 +263,29 @@ def plot_network(folder, table, figure_dir):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv)
+    s = config.configure(globals(), argv)
     tables = []
     for folder in s["ADAPTIVE_DIRS"]:
         path = Path(folder) / "results.csv"
-        table = (experiment.read_table(path, _COLUMNS, "run_adaptive_horizon.py") if not tables
-                 else experiment.read_table_if_present(path, _COLUMNS, "run_adaptive_horizon.py"))
+        table = (store.read_table(path, _COLUMNS, "run_adaptive_horizon.py") if not tables
+                 else store.read_table_if_present(path, _COLUMNS, "run_adaptive_horizon.py"))
         if table is not None:
             tables.append((Path(folder), table, _first_setting(table)))
-    paper = [experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
-                                              experiment.makefile_command("run_adaptive_horizon.py", folder, "adaptive"))
+    paper = [store.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
+                                              store.makefile_command("run_adaptive_horizon.py", folder, "adaptive"))
              for folder in s["PAPER_SYSTEM_DIRS"]]
     for folder, table in zip(s["PAPER_SYSTEM_DIRS"], paper):
         if table is not None and "best-fixed" not in set(table["controller"]):
             print(f"error: PAPER_SYSTEM_DIRS: {folder}/results.csv has no best-fixed rows, which the figure divides "
                   "by: run it with best-fixed in CONTROLLERS", file=sys.stderr)
             raise SystemExit(2)
-    published = [experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
-                                                  experiment.makefile_command("run_adaptive_horizon.py", folder,
+    published = [store.read_table_if_present(Path(folder) / "results.csv", _COLUMNS,
+                                                  store.makefile_command("run_adaptive_horizon.py", folder,
                                                                               "adaptive"))
                  for folder in s["PUBLISHED_DIRS"]]
-    network = experiment.read_table_if_present(
+    network = store.read_table_if_present(
         Path(s["NETWORK_DIR"]) / "results.csv", _NETWORK_COLUMNS,
-        experiment.makefile_command("run_adaptive_horizon.py", s["NETWORK_DIR"], "adaptive"))
+        store.makefile_command("run_adaptive_horizon.py", s["NETWORK_DIR"], "adaptive"))
     plot_costs([(folder, first) for folder, _, first in tables], s["FIGURE_DIR"])
     plot_choices(max(tables, key=lambda item: item[1]["episode_length"].iloc[0]), s["FIGURE_DIR"])
     if any(table is not None for table in paper):

@@ -27,7 +27,7 @@ import pandas as pd
 from matplotlib.ticker import LogLocator, NullLocator, ScalarFormatter
 
 import asymptotics
-import experiment
+from harness import config, store
 import plotting
 
 # -----------------------------------------------------------------------------------------------
@@ -45,12 +45,12 @@ _COLUMNS = ("noise_type", "noise_strength", "horizon_ratio", "episode_length", "
 
 def validate(s):
     if not s["CURVE_DIRS"]:
-        raise experiment.ConfigError("CURVE_DIRS must not be empty")
-    experiment.check_numbers("SPAN", s["SPAN"], 1, integer=True)
+        raise config.ConfigError("CURVE_DIRS must not be empty")
+    config.check_numbers("SPAN", s["SPAN"], 1, integer=True)
     if len(s["EXPONENT_RANGE"]) != 2 or not s["EXPONENT_RANGE"][0] < s["EXPONENT_RANGE"][1]:
-        raise experiment.ConfigError(f"EXPONENT_RANGE must be two increasing numbers, got {s['EXPONENT_RANGE']}")
+        raise config.ConfigError(f"EXPONENT_RANGE must be two increasing numbers, got {s['EXPONENT_RANGE']}")
     if len(s["SPAN"]) != 2 or s["SPAN"][0] >= s["SPAN"][1]:
-        raise experiment.ConfigError(f"SPAN must be two increasing lengths (T_a, T_b), got {s['SPAN']}")
+        raise config.ConfigError(f"SPAN must be two increasing lengths (T_a, T_b), got {s['SPAN']}")
 
 
 def _producer(folder):
@@ -115,10 +115,10 @@ def plot(tables, figure_dir):
 
 def _beta(folder):
     """BETA of a folder's NOISE_MODEL "decaying:BETA" (its settings.json)."""
-    model = experiment.read_settings(folder)["settings"].get("NOISE_MODEL", "iid")
+    model = store.read_settings(folder)["settings"].get("NOISE_MODEL", "iid")
     name, _, value = model.partition(":")
     if name != "decaying":
-        raise experiment.ConfigError(f"DECAYING_DIRS: {folder} holds NOISE_MODEL {model!r}, not decaying:BETA")
+        raise config.ConfigError(f"DECAYING_DIRS: {folder} holds NOISE_MODEL {model!r}, not decaying:BETA")
     return float(value)
 
 
@@ -152,14 +152,14 @@ def plot_decaying(tables, span, figure_dir):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    tables = [experiment.read_table(Path(folder) / "results.csv", _COLUMNS, _producer(folder))
+    s = config.configure(globals(), argv, validate)
+    tables = [store.read_table(Path(folder) / "results.csv", _COLUMNS, _producer(folder))
               for folder in s["CURVE_DIRS"]]  # every table is read and checked before the figure
-    decaying = [(folder, experiment.read_table_if_present(Path(folder) / "results.csv", _COLUMNS, _producer(folder)))
+    decaying = [(folder, store.read_table_if_present(Path(folder) / "results.csv", _COLUMNS, _producer(folder)))
                 for folder in s["DECAYING_DIRS"]]
     try:
         decaying = [(_beta(folder), table) for folder, table in decaying if table is not None]
-    except experiment.ConfigError as error:
+    except config.ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
     for table in tables:

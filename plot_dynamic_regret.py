@@ -31,7 +31,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-import experiment
+from harness import config, store
 import plotting
 
 # -----------------------------------------------------------------------------------------------
@@ -54,7 +54,7 @@ TITLES = {"regret": "regret (true cost)", "regret_published": "regret_published 
 
 
 def validate(s):
-    experiment.check_choices("ACCOUNTINGS", s["ACCOUNTINGS"], tuple(TITLES))
+    config.check_choices("ACCOUNTINGS", s["ACCOUNTINGS"], tuple(TITLES))
 
 
 def plot_heatmaps(table, accounting, figure_dir):
@@ -138,9 +138,9 @@ def plot_nn(table, accounting, figure_dir):
 
 def read_nn_training(folder):
     """The training table of a network run and its checkpoints (the steps it saved)."""
-    training = experiment.read_table(Path(folder) / "training.csv", ("step", "mse", "mae"),
+    training = store.read_table(Path(folder) / "training.csv", ("step", "mse", "mae"),
                                      "run_ltv_with_nn_predictions.py")
-    return training, experiment.read_settings(folder)["settings"]["TRAIN_CHECKPOINTS"]
+    return training, store.read_settings(folder)["settings"]["TRAIN_CHECKPOINTS"]
 
 
 def plot_nn_training(training, checkpoints, figure_dir):
@@ -184,20 +184,20 @@ def plot_system_sweep(table, accounting, figure_dir):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
+    s = config.configure(globals(), argv, validate)
     sources = [(s["PARAM_NOISE_DIR"], "run_ltv_with_param_noise.py", _GRID_COLUMNS, plot_heatmaps),
                (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", _CURVE_COLUMNS, plot_curves),
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", _NN_COLUMNS, plot_nn)]
     # A producer is the command after `python `; the ones below close it and name the Makefile target.
     sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` with the Makefile's settings, or `make data",
                  _SWEEP_COLUMNS, plot_system_sweep) for folder in s["SYSTEM_SWEEP_DIRS"]]
-    sources += [(folder, experiment.makefile_command("run_ltv_with_param_noise.py", folder, "systems"),
+    sources += [(folder, store.makefile_command("run_ltv_with_param_noise.py", folder, "systems"),
                  _GRID_COLUMNS, plot_heatmaps) for folder in s["SYSTEM_GRID_DIRS"]]
-    sources += [(folder, experiment.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", folder, "systems"),
+    sources += [(folder, store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", folder, "systems"),
                  _CURVE_COLUMNS, plot_curves) for folder in s["SYSTEM_CURVE_DIRS"]]
     found = []  # every table is read and checked before the first figure is drawn
     for folder, producer, columns, plot in sources:
-        table = experiment.read_table_if_present(Path(folder) / "results.csv", columns + s["ACCOUNTINGS"], producer)
+        table = store.read_table_if_present(Path(folder) / "results.csv", columns + s["ACCOUNTINGS"], producer)
         if table is not None:
             found.append((table, plot, read_nn_training(folder) if plot is plot_nn else None))
     if not found:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-import experiment
+from harness import config, store
 import plotting
 
 # -----------------------------------------------------------------------------------------------
@@ -39,17 +39,17 @@ TITLES = {"per_step_error": "per-step error, paper definition: ||u_t - u^OPT_t(x
 
 
 def validate(s):
-    experiment.check_choices("DEFINITIONS", s["DEFINITIONS"], tuple(TITLES))
-    experiment.check_numbers("PANEL_COLUMNS", s["PANEL_COLUMNS"], 1, integer=True)
+    config.check_choices("DEFINITIONS", s["DEFINITIONS"], tuple(TITLES))
+    config.check_numbers("PANEL_COLUMNS", s["PANEL_COLUMNS"], 1, integer=True)
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
+    s = config.configure(globals(), argv, validate)
     columns = ("noise_type", "noise_strength", "horizon", "seed", "diverged") + s["DEFINITIONS"]
-    tables = [experiment.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", columns, "run_ltv_with_param_noise.py")]
+    tables = [store.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", columns, "run_ltv_with_param_noise.py")]
     for folder in s["SYSTEM_GRID_DIRS"]:  # every table is read and checked before the first figure is drawn
-        producer = experiment.makefile_command("run_ltv_with_param_noise.py", folder, "systems")
-        tables.append(experiment.read_table_if_present(Path(folder) / "results.csv", columns, producer))
+        producer = store.makefile_command("run_ltv_with_param_noise.py", folder, "systems")
+        tables.append(store.read_table_if_present(Path(folder) / "results.csv", columns, producer))
     for table in tables:
         if table is not None:
             plot(table, s)

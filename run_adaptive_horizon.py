@@ -42,6 +42,7 @@ from tqdm import tqdm
 import adaptive
 import adaptive_varying
 import experiment
+from harness import config, store, sweeps
 import ltv_system
 import mpc
 import noise_models
@@ -77,35 +78,35 @@ _NETWORK_SCRIPT = "run_ltv_with_nn_predictions.py"
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_choices("PREDICTIONS", s["PREDICTIONS"], ("noise", "network"))
+    config.check_choices("PREDICTIONS", s["PREDICTIONS"], ("noise", "network"))
     if s["PREDICTIONS"] == "network":
         validate_network(s)
         return
     if s["TRAIN_CHECKPOINTS"]:
-        raise experiment.ConfigError("TRAIN_CHECKPOINTS: checkpoints are read with PREDICTIONS 'network' only")
+        raise config.ConfigError("TRAIN_CHECKPOINTS: checkpoints are read with PREDICTIONS 'network' only")
     if "bootstrap-horizon" in s["CONTROLLERS"]:
-        raise experiment.ConfigError("CONTROLLERS: 'bootstrap-horizon' runs on a network's predictions "
+        raise config.ConfigError("CONTROLLERS: 'bootstrap-horizon' runs on a network's predictions "
                                      "(--predictions=network --system=ltv)")
-    experiment.check_numbers("EPISODES", s["EPISODES"], 1, integer=True)
+    config.check_numbers("EPISODES", s["EPISODES"], 1, integer=True)
     if not s["CONTROLLERS"]:
-        raise experiment.ConfigError("CONTROLLERS must not be empty")
+        raise config.ConfigError("CONTROLLERS must not be empty")
     experiment.check_system(system_settings(s))
     reason = not_time_invariant(s)
     shortest = 0 if reason is None else 1  # horizon 0, the LQR law, needs the DARE terminal cost
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], shortest, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("HORIZONS", s["HORIZONS"], shortest, s["EPISODE_LENGTH"], integer=True)
     if max(s["HORIZONS"]) < 1:
-        raise experiment.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
+        raise config.ConfigError("HORIZONS: the largest horizon must be >= 1 (it is how far the predictions reach)")
     adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
     if reason is not None:
         validate_time_varying(s, reason)
         return
     if s["TERMINAL_COST"] != "dare":
-        raise experiment.ConfigError(f"TERMINAL_COST: the controllers of a time-invariant system assume 'dare', "
+        raise config.ConfigError(f"TERMINAL_COST: the controllers of a time-invariant system assume 'dare', "
                                      f"got {s['TERMINAL_COST']!r}")
-    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
+    config.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("none", "disturbance"))
     for name in adaptive.TIME_VARYING_RULES:
         if name in s["CONTROLLERS"]:
-            raise experiment.ConfigError(f"CONTROLLERS: {name!r} runs on time-varying systems (--system=ltv); a "
+            raise config.ConfigError(f"CONTROLLERS: {name!r} runs on time-varying systems (--system=ltv); a "
                                          "time-invariant one has least-squares, which also uses every prediction")
     module = experiment.system_module(s)
     if "oracle-statistics" in s["CONTROLLERS"]:
@@ -114,7 +115,7 @@ def validate(s):
                                             ("the noise model's error_covariance", hasattr(model, "error_covariance")))
                    if not there]
         if missing:
-            raise experiment.ConfigError(f"CONTROLLERS: oracle-statistics needs {' and '.join(missing)} "
+            raise config.ConfigError(f"CONTROLLERS: oracle-statistics needs {' and '.join(missing)} "
                                          f"(SYSTEM {s['SYSTEM']!r}, NOISE_MODEL {s['NOISE_MODEL']!r}); leave it out")
 
 
@@ -123,7 +124,7 @@ def validate_time_varying(s, reason):
     runs = adaptive.TIME_VARYING + adaptive_varying.NAMES
     for name in s["CONTROLLERS"]:
         if name not in runs and not name.startswith("fixed-"):
-            raise experiment.ConfigError(
+            raise config.ConfigError(
                 f"CONTROLLERS: {name!r} needs a time-invariant system with the DARE terminal cost (SYSTEM "
                 f"{s['SYSTEM']!r}: {reason}); this one runs {', '.join(runs)} and fixed-<k>")
     published = [name for name in s["CONTROLLERS"] if name in adaptive_varying.NAMES]
@@ -131,21 +132,21 @@ def validate_time_varying(s, reason):
         return
     backend = system_settings(s)["BACKEND"]
     if backend != "riccati":
-        raise experiment.ConfigError(f"CONTROLLERS: {published[0]!r} on a time-varying system plays the gains of "
+        raise config.ConfigError(f"CONTROLLERS: {published[0]!r} on a time-varying system plays the gains of "
                                      f"linear MPC (the riccati backend); SYSTEM {s['SYSTEM']!r} runs {backend!r}")
     trusting = [name for name in published if name in adaptive_varying.DISTURBANCE_ONLY]
     if trusting and "full" in s["NOISE_TYPES"]:
-        raise experiment.ConfigError(f"NOISE_TYPES: {trusting[0]!r} trusts predicted disturbances only, and 'full' "
+        raise config.ConfigError(f"NOISE_TYPES: {trusting[0]!r} trusts predicted disturbances only, and 'full' "
                                      "puts errors in all data: run it with --noise_types=disturbance")
     if "baps" in published and len(s["HORIZONS"]) < 2:
-        raise experiment.ConfigError("HORIZONS: baps chooses among the horizons and needs at least two")
+        raise config.ConfigError("HORIZONS: baps chooses among the horizons and needs at least two")
     if any(name in adaptive_varying.CONTRACTING for name in published):
         system, opt = experiment.system_and_opt(system_settings(s), s["EPISODE_LENGTH"])
         try:
             adaptive_varying.contraction(adaptive_varying.closed_loop(system, max(s["HORIZONS"]), s["TERMINAL_COST"],
                                                                       opt))
         except ValueError as error:
-            raise experiment.ConfigError(f"CONTROLLERS: {published[0]!r} on SYSTEM {s['SYSTEM']!r}: {error}") from None
+            raise config.ConfigError(f"CONTROLLERS: {published[0]!r} on SYSTEM {s['SYSTEM']!r}: {error}") from None
 
 
 def network_command(s):
@@ -158,9 +159,9 @@ def network_record(s):
     """The settings record of NETWORK_DIR, or a ConfigError naming the file and the command that makes it."""
     path = Path(s["NETWORK_DIR"]) / "settings.json"
     if not path.is_file():
-        raise experiment.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with `{network_command(s)}`")
+        raise config.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with `{network_command(s)}`")
     try:
-        record = experiment.read_settings(s["NETWORK_DIR"])
+        record = store.read_settings(s["NETWORK_DIR"])
         if record["script"] != _NETWORK_SCRIPT:
             raise ValueError(f"written by {record['script']}")
         missing = [name for name in ("TRAIN_CHECKPOINTS", "HIDDEN", "EPISODE_LENGTH", "SYSTEM_SEED", "VARIANT")
@@ -168,7 +169,7 @@ def network_record(s):
         if missing:
             raise KeyError(f"it lacks {', '.join(missing)}")
     except (ValueError, KeyError, TypeError) as error:
-        raise experiment.ConfigError(f"NETWORK_DIR: {path} is not a settings record of {_NETWORK_SCRIPT} "
+        raise config.ConfigError(f"NETWORK_DIR: {path} is not a settings record of {_NETWORK_SCRIPT} "
                                      f"({type(error).__name__}: {error}): make it with "
                                      f"`{network_command(s)}`") from None
     return record
@@ -184,42 +185,42 @@ def checkpoint_path(s, steps):
 def validate_network(s):
     """The settings of PREDICTIONS "network": the paper's system of NETWORK_DIR, its checkpoints intact."""
     if s["SYSTEM"] != "ltv":
-        raise experiment.ConfigError(f"SYSTEM: PREDICTIONS 'network' runs on the paper's system the network learned "
+        raise config.ConfigError(f"SYSTEM: PREDICTIONS 'network' runs on the paper's system the network learned "
                                      f"(--system=ltv), got {s['SYSTEM']!r}")
     if s["TERMINAL_COST"] != "myopic":
-        raise experiment.ConfigError(f"TERMINAL_COST: PREDICTIONS 'network' runs the published controller of "
+        raise config.ConfigError(f"TERMINAL_COST: PREDICTIONS 'network' runs the published controller of "
                                      f"{_NETWORK_SCRIPT} ('myopic'), got {s['TERMINAL_COST']!r}")
     for name in _NOISE_ONLY:
         if s[name] != globals()[name]:
-            raise experiment.ConfigError(f"{name}: does not apply with PREDICTIONS 'network' (one episode with the "
+            raise config.ConfigError(f"{name}: does not apply with PREDICTIONS 'network' (one episode with the "
                                          f"network's own errors); leave it at {globals()[name]!r}")
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
     adaptive.check(s["CONTROLLERS"], s["HORIZONS"])
     for name in s["CONTROLLERS"]:
         if name not in adaptive.NETWORK and not name.startswith("fixed-"):
-            raise experiment.ConfigError(f"CONTROLLERS: {name!r} does not run on a network's predictions; these run "
+            raise config.ConfigError(f"CONTROLLERS: {name!r} does not run on a network's predictions; these run "
                                          f"{', '.join(adaptive.NETWORK)} and fixed-<k>")
     record = network_record(s)
     trained = record["settings"]
     for name in ("EPISODE_LENGTH", "SYSTEM_SEED", "VARIANT"):
         if s[name] != trained[name]:
-            raise experiment.ConfigError(f"{name}: {s[name]!r} is not the {trained[name]!r} the network of "
+            raise config.ConfigError(f"{name}: {s[name]!r} is not the {trained[name]!r} the network of "
                                          f"{s['NETWORK_DIR']} was trained on; give --{name.lower()}={trained[name]!r}")
     if s["TRAIN_CHECKPOINTS"]:  # () stands for every checkpoint of NETWORK_DIR
-        experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
+        config.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
     unknown = [c for c in s["TRAIN_CHECKPOINTS"] if c not in trained["TRAIN_CHECKPOINTS"]]
     if unknown:
-        raise experiment.ConfigError(f"TRAIN_CHECKPOINTS: {unknown} are not checkpoints of {s['NETWORK_DIR']} "
+        raise config.ConfigError(f"TRAIN_CHECKPOINTS: {unknown} are not checkpoints of {s['NETWORK_DIR']} "
                                      f"({', '.join(map(str, trained['TRAIN_CHECKPOINTS']))})")
     files = (record.get("results") or {}).get("files", {})
     for steps in s["TRAIN_CHECKPOINTS"] or trained["TRAIN_CHECKPOINTS"]:
         path = checkpoint_path(s, steps)
         if not path.is_file():
-            raise experiment.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with "
+            raise config.ConfigError(f"NETWORK_DIR: {path} does not exist: make it with "
                                          f"`{network_command(s)} --fresh=True`")
         digest = files.get(str(path.relative_to(s["NETWORK_DIR"])))
-        if digest is not None and experiment.file_digest(path) != digest:
-            raise experiment.ConfigError(f"NETWORK_DIR: {path} does not match the checksum in its settings.json "
+        if digest is not None and store.file_digest(path) != digest:
+            raise config.ConfigError(f"NETWORK_DIR: {path} does not match the checksum in its settings.json "
                                          f"(changed since it was written): make it with `{network_command(s)} "
                                          "--fresh=True`")
 
@@ -392,27 +393,38 @@ def chunk(s, *key):
         kind = time_invariant_chunk if not_time_invariant(s) is None else time_varying_chunk
         rows, arrays = kind(s, *key)
         model = s["NOISE_MODEL"]
-    table = experiment.add_columns(pd.DataFrame(rows), episode_length=s["EPISODE_LENGTH"], system=s["SYSTEM"],
+    table = store.add_columns(pd.DataFrame(rows), episode_length=s["EPISODE_LENGTH"], system=s["SYSTEM"],
                                    noise_model=model, system_seed=s["SYSTEM_SEED"])
     return table, arrays
 
 
+def tables(s):
+    """The row grid of results.csv: one row per controller and episode (per checkpoint with a network)."""
+    controllers = tuple(adaptive.expand(s["CONTROLLERS"], s["HORIZONS"]))
+    if s["PREDICTIONS"] == "network":
+        grid = {"controller": controllers, "train_steps": s["TRAIN_CHECKPOINTS"]}
+    else:
+        grid = {"controller": controllers, "noise_type": s["NOISE_TYPES"], "noise_strength": s["NOISE_STRENGTHS"],
+                "seed": s["SEEDS"], "episode": range(s["EPISODES"])}
+    return {"results.csv": store.table_record(grid)}
+
+
 def main(argv=None):
-    s = with_checkpoints(experiment.configure(globals(), argv, validate))
-    started = experiment.now()
+    s = with_checkpoints(config.configure(globals(), argv, validate, experiment.system_defaults))
+    started = store.now()
     if s["PREDICTIONS"] == "network":
         chunks = {f"train_steps_{steps:06d}": (steps,) for steps in s["TRAIN_CHECKPOINTS"]}
     else:
         chunks = {f"{noise_type}_eps_{eps!r}": (noise_type, eps) for noise_type in s["NOISE_TYPES"]
                   for eps in s["NOISE_STRENGTHS"]}
-    with experiment.open_sweep(__file__, s, chunks) as sweep:
+    with sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         for key in tqdm(sweep.pending(), desc="chunks", unit="chunk"):
             table, arrays = chunk(s, *chunks[key])
             sweep.save(key, table, **arrays)
         table = sweep.finish()
     means = table.groupby("controller", sort=False)[["cost_vs_lqr", "regret"]].mean()  # over every chunk
     print(means.to_string(float_format=lambda v: f"{v:.6g}"))
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

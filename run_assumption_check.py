@@ -24,6 +24,7 @@ import pandas as pd
 
 import assumptions
 import experiment
+from harness import config, lock, store
 import ltv_system
 
 # -----------------------------------------------------------------------------------------------
@@ -51,7 +52,7 @@ def _pairs(s):
             try:
                 experiment.check_system(_system_settings(s, name, variant))
                 pairs.append((name, variant))
-            except experiment.ConfigError as error:
+            except config.ConfigError as error:
                 if not str(error).startswith("VARIANT"):
                     raise
                 refused.append(f"{name}/{variant}: {error}")
@@ -60,29 +61,29 @@ def _pairs(s):
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_choices("VARIANTS", s["VARIANTS"], ltv_system.VARIANTS)
-    experiment.check_numbers("CONTROLLABILITY_WINDOW", s["CONTROLLABILITY_WINDOW"], 1, 100, integer=True)
+    config.check_choices("VARIANTS", s["VARIANTS"], ltv_system.VARIANTS)
+    config.check_numbers("CONTROLLABILITY_WINDOW", s["CONTROLLABILITY_WINDOW"], 1, 100, integer=True)
     d = s["CONTROLLABILITY_WINDOW"]
-    experiment.check_numbers("EPISODE_LENGTHS", s["EPISODE_LENGTHS"], d, integer=True)
-    experiment.check_increasing("EPISODE_LENGTHS", s["EPISODE_LENGTHS"])
+    config.check_numbers("EPISODE_LENGTHS", s["EPISODE_LENGTHS"], d, integer=True)
+    config.check_increasing("EPISODE_LENGTHS", s["EPISODE_LENGTHS"])
     if not s["SYSTEMS"] or len(set(s["SYSTEMS"])) != len(s["SYSTEMS"]):
-        raise experiment.ConfigError(f"SYSTEMS must be distinct system names, got {s['SYSTEMS']}")
+        raise config.ConfigError(f"SYSTEMS must be distinct system names, got {s['SYSTEMS']}")
     for name in s["SYSTEMS"]:
         try:
             experiment.system_module({"SYSTEM": name})
-        except experiment.ConfigError as error:
-            raise experiment.ConfigError(f"SYSTEMS: {str(error).removeprefix('SYSTEM: ')}") from None
+        except config.ConfigError as error:
+            raise config.ConfigError(f"SYSTEMS: {str(error).removeprefix('SYSTEM: ')}") from None
     if not _pairs(s)[0]:
-        raise experiment.ConfigError(f"VARIANTS: no system of {s['SYSTEMS']} defines any of {s['VARIANTS']}")
+        raise config.ConfigError(f"VARIANTS: no system of {s['SYSTEMS']} defines any of {s['VARIANTS']}")
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     out = Path(s["OUT_DIR"])
     lengths, d = s["EPISODE_LENGTHS"], s["CONTROLLABILITY_WINDOW"]
     pairs, refused = _pairs(s)
-    with experiment.lock_folder(__file__, out):
+    with lock.lock_folder(__file__, out):
         rows, summary = [], []
         for name, variant in pairs:
             system = experiment.make_system(_system_settings(s, name, variant), max(lengths))
@@ -101,14 +102,15 @@ def main(argv=None):
         summary["fails_from"] = summary["fails_from"].astype("Int64")
         tables = {"results.csv": results, "summary.csv": summary}
         for file, table in tables.items():
-            experiment.write_table(table, out / file)
-        experiment.write_settings(out, __file__, s, started, experiment.now(),
-                                  results={"files": {file: experiment.file_digest(out / file) for file in tables}})
+            store.write_table(table, out / file)
+        store.write_settings(out, __file__, s, started, store.now(),
+                                  results={"files": {file: store.file_digest(out / file) for file in tables}},
+                                  tables={file: store.table_record() for file in tables})
     failing = summary[summary["fails_from"].notna()]
     print(failing.to_string(index=False) if len(failing) else f"every assumption holds up to T = {max(lengths)}")
     for reason in refused:
         print(f"left out {reason}")
-    print(f"{(experiment.now() - started).total_seconds():.2f} s wall -> {out}/")
+    print(f"{(store.now() - started).total_seconds():.2f} s wall -> {out}/")
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 import best_horizon
 import experiment
+from harness import config, store, sweeps
 import ltv_system
 import mpc
 
@@ -40,8 +41,8 @@ FRESH = False  # True: replace results of other settings in OUT_DIR instead of r
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("disturbance", "full"))
-    experiment.check_numbers("Q1_WINDOW", s["Q1_WINDOW"], 2, integer=True)
+    config.check_choices("NOISE_TYPES", s["NOISE_TYPES"], ("disturbance", "full"))
+    config.check_numbers("Q1_WINDOW", s["Q1_WINDOW"], 2, integer=True)
 
 
 def chunk(s, T, k):
@@ -50,7 +51,7 @@ def chunk(s, T, k):
     predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
     metrics = mpc.evaluate(system, mpc.solve_opt(system), mpc.run_mpc(system, predictions))
     metrics = {name: metrics[name] for name in ("regret", "opt_cost", "sum_e2", "diverged")}
-    table = experiment.grid_table(metrics, noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
+    table = store.grid_table(metrics, noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
                                   seed=s["SEEDS"])
     table.insert(0, "episode_length", T)
     table.insert(3, "horizon", k)
@@ -74,19 +75,25 @@ def predicted(s, table):
     return best
 
 
+def tables(s):
+    """The row grid of k_star.csv: one row per episode length, noise type and strength."""
+    grid = {"episode_length": s["EPISODE_LENGTHS"], "noise_type": s["NOISE_TYPES"], "noise_strength": s["NOISE_STRENGTHS"]}
+    return {"results.csv": store.table_record(), "k_star.csv": store.table_record(grid)}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     chunks = {f"T_{T:04d}_horizon_{k:04d}": (T, k) for T in s["EPISODE_LENGTHS"] for k in range(1, T + 1)}
-    with experiment.open_sweep(__file__, s, chunks, extra=("k_star.csv",)) as sweep:
+    with sweeps.open_sweep(__file__, s, chunks, extra=("k_star.csv",), tables=tables(s)) as sweep:
         for key in tqdm(sweep.pending(), desc="horizons", unit="horizon"):
             sweep.save(key, chunk(s, *chunks[key]))
         table = sweep.finish()
         best = predicted(s, table)  # from the finished table, also when the folder was complete
-        experiment.write_table(best, Path(s["OUT_DIR"]) / "k_star.csv")
+        store.write_table(best, Path(s["OUT_DIR"]) / "k_star.csv")
     columns = best_horizon.KEYS + ["k_star", "k_star_p10", "k_star_p90", "k_star_theory", "gain"]
     print(best[columns].to_string(index=False))
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ processes, ``--scheduler=tcp://host:port`` on a running one, with the same files
 import numpy as np
 
 import experiment
+from harness import config, store, sweeps
 import mpc
 import parallel
 
@@ -55,11 +56,11 @@ SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the 
 def validate(s):
     experiment.check_shared(s)
     experiment.check_system(s)
-    experiment.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
+    config.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
     T = min(s["EPISODE_LENGTHS"])
     for ratio in s["HORIZON_RATIOS"]:
         if int(ratio * T) < 1:
-            raise experiment.ConfigError(f"HORIZON_RATIOS: {ratio} gives horizon int({ratio} * {T}) = 0 "
+            raise config.ConfigError(f"HORIZON_RATIOS: {ratio} gives horizon int({ratio} * {T}) = 0 "
                                          f"for T = {T}; the horizon must be >= 1")
 
 
@@ -75,31 +76,38 @@ def length_chunk(s, chunk, progress):
     k = int(ratio * T)  # as published
     predictions = experiment.noisy_predictions(s, system, k, s["NOISE_SEEDS"])
     rollout = experiment.run_online(s, system, predictions, progress)
-    table = experiment.grid_table(mpc.evaluate(system, experiment.solve_opt(s, system), rollout),
+    table = store.grid_table(mpc.evaluate(system, experiment.solve_opt(s, system), rollout),
                                   noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],
                                   seed=s["NOISE_SEEDS"])
     for position, (name, value) in enumerate([("horizon_ratio", ratio), ("episode_length", T),
                                               ("horizon", k)]):
         table.insert(2 + position, name, value)
-    table = experiment.add_columns(table, **experiment.system_columns(s),
+    table = store.add_columns(table, **experiment.system_columns(s),
                                    system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
                                    backend=s["BACKEND"], terminal_cost=s["TERMINAL_COST"])
     return table, {"x": _pad(rollout.x.reshape(-1, T + 1, n), max(lengths) + 1),
                    "u": _pad(rollout.u.reshape(-1, T, m), max(lengths))}
 
 
+def tables(s):
+    """The row grid of results.csv: one episode per noise type, strength, ratio, length and seed."""
+    grid = {"noise_type": s["NOISE_TYPES"], "noise_strength": s["NOISE_STRENGTHS"],
+            "horizon_ratio": s["HORIZON_RATIOS"], "episode_length": s["EPISODE_LENGTHS"], "seed": s["NOISE_SEEDS"]}
+    return {"results.csv": store.table_record(grid)}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate, experiment.system_defaults)
+    started = store.now()
     lengths = s["EPISODE_LENGTHS"]
     # repr: the shortest text that reads back as the same float, so distinct ratios never share a chunk
     chunks = {f"T_{T:04d}_ratio_{ratio!r}": (T, ratio) for T in lengths for ratio in s["HORIZON_RATIOS"]}
     per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"])
-    with parallel.connect(s) as cluster, experiment.open_sweep(__file__, s, chunks) as sweep:
+    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         cluster.run(sweep, length_chunk, chunks, solves={key: per_T * T for key, (T, _) in chunks.items()},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati")
         table = sweep.finish()
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 def _pad(a, length):

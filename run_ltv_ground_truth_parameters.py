@@ -16,6 +16,7 @@ processes, ``--scheduler=tcp://host:port`` on a running one, with the same files
 import pandas as pd
 
 import experiment
+from harness import config, store, sweeps
 import ltv_system
 import mpc
 import parallel
@@ -47,14 +48,15 @@ def seed_chunk(s, seed):
 
 
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     chunks = {f"system_seed_{seed}": seed for seed in s["SYSTEM_SEEDS"]}
-    with parallel.connect(s) as cluster, experiment.open_sweep(__file__, s, chunks) as sweep:
+    with parallel.connect(s) as cluster, sweeps.open_sweep(
+            __file__, s, chunks, tables={"results.csv": store.table_record({"system_seed": s["SYSTEM_SEEDS"]})}) as sweep:
         cluster.run(sweep, seed_chunk, chunks, desc="OPT solves", slow=False)  # one Riccati solve a chunk
         table = sweep.finish()
     print(table.to_string(index=False))
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 import experiment
+from harness import config, store, sweeps
 import ltv_system
 import mpc
 import nn_prediction
@@ -48,23 +49,23 @@ FRESH = False  # True: replace results of other settings in OUT_DIR instead of r
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
-    experiment.check_increasing("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"])
+    config.check_numbers("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"], 1, integer=True)
+    config.check_increasing("TRAIN_CHECKPOINTS", s["TRAIN_CHECKPOINTS"])
     if s["TRAIN_CHECKPOINTS"][-1] > nn_prediction.MAX_STEPS:
-        raise experiment.ConfigError(
+        raise config.ConfigError(
             f"TRAIN_CHECKPOINTS: {s['TRAIN_CHECKPOINTS'][-1]} steps is more than the {nn_prediction.MAX_STEPS} "
             "that training supports (the MSE and MAE of every step are kept in memory and written to training.csv)")
-    experiment.check_numbers("TORCH_THREADS", s["TORCH_THREADS"], 1, integer=True)
-    experiment.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 2, integer=True)
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
-    experiment.check_numbers("HIDDEN", s["HIDDEN"], 1, integer=True)
-    experiment.check_numbers("TORCH_SEED", s["TORCH_SEED"], 0, integer=True)
+    config.check_numbers("TORCH_THREADS", s["TORCH_THREADS"], 1, integer=True)
+    config.check_numbers("EPISODE_LENGTH", s["EPISODE_LENGTH"], 2, integer=True)
+    config.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("HIDDEN", s["HIDDEN"], 1, integer=True)
+    config.check_numbers("TORCH_SEED", s["TORCH_SEED"], 0, integer=True)
     if not (np.isfinite(s["LEARNING_RATE"]) and s["LEARNING_RATE"] > 0):
-        raise experiment.ConfigError(f"LEARNING_RATE: {s['LEARNING_RATE']!r} must be finite and > 0")
+        raise config.ConfigError(f"LEARNING_RATE: {s['LEARNING_RATE']!r} must be finite and > 0")
     try:
         nn_prediction.check_device(s["DEVICE"])
     except ValueError as error:
-        raise experiment.ConfigError(f"DEVICE: {error}") from None
+        raise config.ConfigError(f"DEVICE: {error}") from None
 
 
 def checkpoint_outputs(s, system, out):
@@ -89,7 +90,7 @@ def checkpoint_outputs(s, system, out):
             nn_prediction.train(network, ltv_system.packed_data(system), s["LEARNING_RATE"],
                                 s["TRAIN_CHECKPOINTS"], s["DEVICE"], progress=True), paths):
         nn_prediction.save_weights(trained, path)
-    experiment.write_table(pd.DataFrame({"step": np.arange(mse.size), "mse": mse, "mae": mae}), training_path)
+    store.write_table(pd.DataFrame({"step": np.arange(mse.size), "mse": mse, "mae": mae}), training_path)
     return _saved_outputs(s, system, paths, training_path)
 
 
@@ -98,18 +99,25 @@ def _saved_outputs(s, system, paths, training_path):
     that cannot be read or does not hold every step up to the last checkpoint."""
     outputs = np.stack([nn_prediction.predicted_data(nn_prediction.load_network(p, s["HIDDEN"]), system.T)
                         for p in paths])
-    training = experiment.parse_table(training_path, ("step", "mse", "mae"))
-    experiment.check_rows(training, training_path, {"step": range(s["TRAIN_CHECKPOINTS"][-1] + 1)})
+    training = store.parse_table(training_path, ("step", "mse", "mae"))
+    store.check_rows(training, training_path, {"step": range(s["TRAIN_CHECKPOINTS"][-1] + 1)})
     if not all(pd.api.types.is_float_dtype(training[c]) for c in ("mse", "mae")):
-        raise experiment.DataError(f"{training_path}: mse and mae must be numbers")
+        raise store.DataError(f"{training_path}: mse and mae must be numbers")
     return outputs, training
 
 
+def tables(s):
+    """The row grids: results.csv one row per checkpoint and horizon, training.csv one per step."""
+    return {"results.csv": store.table_record({"train_steps": s["TRAIN_CHECKPOINTS"], "horizon": s["HORIZONS"]}),
+            "training.csv": store.table_record({"step": range(max(s["TRAIN_CHECKPOINTS"]) + 1)})}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}
-    with experiment.open_sweep(__file__, s, chunks, extra=("training.csv", "checkpoints/step_*.pt")) as sweep:
+    with sweeps.open_sweep(__file__, s, chunks, extra=("training.csv", "checkpoints/step_*.pt"),
+                           tables=tables(s)) as sweep:
         pending = sweep.pending()
         if pending:
             system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
@@ -123,13 +131,13 @@ def main(argv=None):
                                                                  layout=system.layout))
             metrics = mpc.evaluate(system, opt, rollout)
             metrics.update(mae=at_checkpoints["mae"].to_numpy(), mse=at_checkpoints["mse"].to_numpy())
-            table = experiment.grid_table(metrics, train_steps=s["TRAIN_CHECKPOINTS"])
+            table = store.grid_table(metrics, train_steps=s["TRAIN_CHECKPOINTS"])
             table.insert(1, "horizon", k)
-            table = experiment.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
+            table = store.add_columns(table, episode_length=system.T, system_seed=s["SYSTEM_SEED"],
                                            variant=s["VARIANT"])
             sweep.save(key, table, x=rollout.x, u=rollout.u)
         table = sweep.finish()
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ processes, ``--scheduler=tcp://host:port`` on a running one, with the same files
 """
 
 import experiment
+from harness import config, store, sweeps
 import mpc
 import parallel
 
@@ -52,7 +53,7 @@ def validate(s):
     experiment.check_shared(s)
     experiment.check_system(s)
     shortest = 0 if s["TERMINAL_COST"] == "dare" else 1  # horizon 0 needs a terminal cost of its own
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], shortest, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("HORIZONS", s["HORIZONS"], shortest, s["EPISODE_LENGTH"], integer=True)
 
 
 def horizon_chunk(s, k, progress):
@@ -64,26 +65,33 @@ def horizon_chunk(s, k, progress):
     n, m = experiment.dimensions(s)
     predictions = experiment.noisy_predictions(s, system, k, s["SEEDS"])
     rollout = experiment.run_online(s, system, predictions, progress)
-    table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
+    table = store.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                   noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
     table.insert(2, "horizon", k)
-    table = experiment.add_columns(table, episode_length=system.T, **experiment.system_columns(s),
+    table = store.add_columns(table, episode_length=system.T, **experiment.system_columns(s),
                                    system_seed=s["SYSTEM_SEED"],
                                    variant=s["VARIANT"], backend=s["BACKEND"],
                                    terminal_cost=s["TERMINAL_COST"])
     return table, {"x": rollout.x.reshape(-1, system.T + 1, n), "u": rollout.u.reshape(-1, system.T, m)}
 
 
+def tables(s):
+    """The row grid of results.csv: one episode per noise type, strength, horizon and seed."""
+    grid = {"noise_type": s["NOISE_TYPES"], "noise_strength": s["NOISE_STRENGTHS"], "horizon": s["HORIZONS"],
+            "seed": s["SEEDS"]}
+    return {"results.csv": store.table_record(grid)}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate, experiment.system_defaults)
+    started = store.now()
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}  # one chunk per horizon
     n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
-    with parallel.connect(s) as cluster, experiment.open_sweep(__file__, s, chunks) as sweep:
+    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         cluster.run(sweep, horizon_chunk, chunks, solves={key: n_episodes * s["EPISODE_LENGTH"] for key in chunks},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati")
         table = sweep.finish()
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 import experiment
+from harness import config, lock, store
 import ltv_system
 import mpc
 import perturbation_analysis as pa
@@ -52,11 +53,11 @@ _STEP3_COLUMNS = ("noise_type", "noise_strength", "horizon", "episode_length", "
 
 def validate(s):
     experiment.check_shared(s)
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
-    experiment.check_numbers("Q1_WINDOW", s["Q1_WINDOW"], 1, s["EPISODE_LENGTH"], integer=True)
-    experiment.check_numbers("Q1_SCALES", s["Q1_SCALES"], 1e-12, 1.0)
+    config.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("Q1_WINDOW", s["Q1_WINDOW"], 1, s["EPISODE_LENGTH"], integer=True)
+    config.check_numbers("Q1_SCALES", s["Q1_SCALES"], 1e-12, 1.0)
     if not s["REGRET_CURVE_DIRS"]:
-        raise experiment.ConfigError("REGRET_CURVE_DIRS must not be empty")
+        raise config.ConfigError("REGRET_CURVE_DIRS must not be empty")
 
 
 def _curve_producer(folder):
@@ -84,7 +85,7 @@ def step2(s, system, opt, q2_w):
     rows = []
     for k in s["HORIZONS"]:
         ratios = pa.step2_ratios(system, opt, k, s["NOISE_STRENGTHS"], s["SEEDS"], q2_w)
-        table = experiment.grid_table({"median_ratio": np.median(ratios, axis=-1), "max_ratio": ratios.max(axis=-1)},
+        table = store.grid_table({"median_ratio": np.median(ratios, axis=-1), "max_ratio": ratios.max(axis=-1)},
                                       noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
         table.insert(1, "horizon", k)
         rows.append(table)
@@ -92,10 +93,10 @@ def step2(s, system, opt, q2_w):
 
 
 def step3(s):
-    tables = [experiment.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", _STEP3_COLUMNS,
+    tables = [store.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", _STEP3_COLUMNS,
                                     "run_ltv_with_param_noise.py").assign(sweep="grid")]
     for folder in s["REGRET_CURVE_DIRS"]:
-        tables.append(experiment.read_table(Path(folder) / "results.csv", _STEP3_COLUMNS + ("horizon_ratio",),
+        tables.append(store.read_table(Path(folder) / "results.csv", _STEP3_COLUMNS + ("horizon_ratio",),
                                             _curve_producer(folder)).assign(sweep="curve"))
     table = pd.concat(tables, ignore_index=True)
     table["implied_constant"] = pa.implied_constant(table["regret"], table["opt_cost"], table["sum_e2"])
@@ -106,11 +107,11 @@ def step3(s):
 
 def exponents(s):
     columns = _STEP3_COLUMNS + ("horizon_ratio", "terminal_cost")
-    tables = [experiment.read_table(Path(folder) / "results.csv", columns, _curve_producer(folder))
+    tables = [store.read_table(Path(folder) / "results.csv", columns, _curve_producer(folder))
               for folder in s["REGRET_CURVE_DIRS"]]
     for folder in s["SYSTEM_CURVE_DIRS"]:
-        producer = experiment.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", folder, "systems")
-        tables.append(experiment.read_table_if_present(Path(folder) / "results.csv", columns, producer))
+        producer = store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", folder, "systems")
+        tables.append(store.read_table_if_present(Path(folder) / "results.csv", columns, producer))
     rows = []
     for curves in [table for table in tables if table is not None]:
         if "system" not in curves:  # results written before the system column existed
@@ -126,11 +127,23 @@ def exponents(s):
                                        "alpha", "alpha_se", "c", "n_points", "n_seeds"])
 
 
+def table_records(s):
+    """The row grids of the tables (step3 and exponents follow the tables they are made from: their
+    key columns only)."""
+    return {"decay.csv": store.table_record({"lag": range(s["EPISODE_LENGTH"])}),
+            "decay_fits.csv": store.table_record({"quantity": ("q2_w", "q2_xbar", "q3", "truncation", "q1")}),
+            "step2.csv": store.table_record({"noise_strength": s["NOISE_STRENGTHS"], "horizon": s["HORIZONS"],
+                                             "seed": s["SEEDS"]}),
+            "step3.csv": store.table_record(keys=("sweep", "noise_type", "noise_strength", "horizon", "episode_length",
+                                                  "seed")),
+            "exponents.csv": store.table_record(keys=("noise_type", "noise_strength", "horizon_ratio", "terminal_cost"))}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     out = Path(s["OUT_DIR"])
-    with experiment.lock_folder(__file__, out):
+    with lock.lock_folder(__file__, out):
         system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])
         opt = mpc.solve_opt(system)
         step3_table, exponent_table = step3(s), exponents(s)  # read the sweeps first: fail before any work
@@ -139,15 +152,16 @@ def main(argv=None):
         tables = {"decay.csv": decay, "decay_fits.csv": fits, "step2.csv": step2_table, "step3.csv": step3_table,
                   "exponents.csv": exponent_table}
         for name, table in tables.items():
-            experiment.write_table(table, out / name)
-        experiment.write_settings(out, __file__, s, started, experiment.now(),  # checksums for the readers
-                                  results={"files": {name: experiment.file_digest(out / name) for name in tables}})
+            store.write_table(table, out / name)
+        store.write_settings(out, __file__, s, started, store.now(),  # checksums for the readers
+                                  results={"files": {name: store.file_digest(out / name) for name in tables}},
+                                  tables=table_records(s))
     print(fits.to_string(index=False))
     print(f"Step 2: max e_t / bound = {step2_table['max_ratio'].max():.12f} over "
           f"{len(step2_table)} disturbance-only episodes")
     ok = step3_table["implied_constant"].dropna()
     print(f"Step 3: implied constant median {ok.median():.3g}, max {ok.max():.3g} over {len(ok)} episodes")
-    print(f"{(experiment.now() - started).total_seconds():.2f} s wall -> {out}/")
+    print(f"{(store.now() - started).total_seconds():.2f} s wall -> {out}/")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ processes, ``--scheduler=tcp://host:port`` on a running one, with the same files
 import numpy as np
 
 import experiment
+from harness import config, store, sweeps
 import ltv_system
 import mpc
 import parallel
@@ -55,16 +56,16 @@ def settings_for(s, value):
 
 
 def validate(s):
-    experiment.check_choices("SWEPT", s["SWEPT"], tuple(SYSTEMS))
+    config.check_choices("SWEPT", s["SWEPT"], tuple(SYSTEMS))
     experiment.check_shared(s)
-    experiment.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
-    experiment.check_choices("TERMINAL_COST", s["TERMINAL_COST"], ("myopic", "zero", "dare"))
+    config.check_numbers("HORIZONS", s["HORIZONS"], 1, s["EPISODE_LENGTH"], integer=True)
+    config.check_choices("TERMINAL_COST", s["TERMINAL_COST"], ("myopic", "zero", "dare"))
     if s["SWEPT"] == "U_MAX":
-        experiment.check_numbers("VALUES", s["VALUES"], 1e-9, allow_inf=True)
+        config.check_numbers("VALUES", s["VALUES"], 1e-9, allow_inf=True)
     else:
-        experiment.check_numbers("VALUES", s["VALUES"], -float("inf"))
+        config.check_numbers("VALUES", s["VALUES"], -float("inf"))
         if not all(np.isfinite(s["VALUES"])):
-            raise experiment.ConfigError(f"VALUES: GAMMA values must be finite, got {s['VALUES']}")
+            raise config.ConfigError(f"VALUES: GAMMA values must be finite, got {s['VALUES']}")
     for value in s["VALUES"]:
         experiment.check_system(settings_for(s, value))
 
@@ -82,7 +83,7 @@ def value_chunk(s, value, progress):
     for k in s["HORIZONS"]:
         predictions = experiment.noisy_predictions(value_settings, system, k, s["SEEDS"])
         rollout = experiment.run_online(value_settings, system, predictions, progress)
-        table = experiment.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
+        table = store.grid_table(mpc.evaluate(system, opt, rollout), noise_type=s["NOISE_TYPES"],
                                       noise_strength=s["NOISE_STRENGTHS"], seed=s["SEEDS"])
         table.insert(0, "value", value)
         table.insert(0, "swept", s["SWEPT"])
@@ -90,23 +91,30 @@ def value_chunk(s, value, progress):
         tables.append(table)
         xs.append(rollout.x.reshape(-1, system.T + 1, n))
         us.append(rollout.u.reshape(-1, system.T, m))
-    table = experiment.add_columns(experiment.concat(tables), episode_length=system.T,
+    table = store.add_columns(store.concat(tables), episode_length=system.T,
                                    **experiment.system_columns(value_settings),
                                    system_seed=s["SYSTEM_SEED"], variant=s["VARIANT"],
                                    terminal_cost=s["TERMINAL_COST"])
     return table, {"x": np.concatenate(xs), "u": np.concatenate(us)}
 
 
+def tables(s):
+    """The row grid of results.csv: one episode per value, noise type, strength, horizon and seed."""
+    grid = {"swept": (s["SWEPT"],), "value": s["VALUES"], "noise_type": s["NOISE_TYPES"],
+            "noise_strength": s["NOISE_STRENGTHS"], "horizon": s["HORIZONS"], "seed": s["SEEDS"]}
+    return {"results.csv": store.table_record(grid)}
+
+
 def main(argv=None):
-    s = experiment.configure(globals(), argv, validate)
-    started = experiment.now()
+    s = config.configure(globals(), argv, validate)
+    started = store.now()
     chunks = {f"value_{i:03d}": value for i, value in enumerate(s["VALUES"])}
     per_value = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"]) * len(s["HORIZONS"])
-    with parallel.connect(s) as cluster, experiment.open_sweep(__file__, s, chunks) as sweep:
+    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         cluster.run(sweep, value_chunk, chunks, solves={key: per_value * s["EPISODE_LENGTH"] for key in chunks},
                     desc="solves")  # dpp or ipopt: slow backends
         table = sweep.finish()
-    print(experiment.summary(sweep, table, started))
+    print(sweeps.summary(sweep, table, started))
 
 
 if __name__ == "__main__":

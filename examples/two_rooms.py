@@ -34,7 +34,6 @@ the variant "paper-text", which it does not define.
 
 import numpy as np
 
-import experiment
 import ltv_system
 import mpc
 # Its predictions, OPT and online loop are those of every unconstrained LQ system:
@@ -52,7 +51,7 @@ BACKENDS = mpc.BACKENDS  # "riccati", "cvxpy", "dpp", "batched"
 
 def check(s):
     if s["VARIANT"] != "published":
-        raise experiment.ConfigError("VARIANT: the two rooms are a continuous-time model discretized by forward "
+        raise ValueError("VARIANT: the two rooms are a continuous-time model discretized by forward "
                                      "Euler; they have the variant 'published' only")
 
 

@@ -19,21 +19,20 @@ of the script (its UPPER_CASE constants after the overrides, checked)::
                                               ``noisy_predictions``, an ``mpc.Rollout`` of batch [N, E, S];
                                               ``progress`` True, False or a tqdm bar to advance per solve
     columns(s)                                its columns of a results table (name -> value), after ``system``
-    check(s)                                  optional: raise ``experiment.ConfigError`` naming the setting
+    check(s)                                  optional: raise ``config.ConfigError`` naming the setting
                                               when ``s`` asks for what the system cannot do
     DEFAULTS                                  optional: settings (name -> value) the system takes unless they
                                               are given on the command line, e.g. its own seeds
     disturbance_covariance(s)                 optional: E[w_t w_t'], w iid over time (run_adaptive_horizon.py's
                                               oracle-statistics controller needs it)
 
-``experiment.check_system`` refuses a module that lacks a part, and data of inconsistent shapes
-(built for T = 2: ``LTVSystem`` checks every field), before any work. The data ``make_system``
+``experiment.check_system`` (the scripts' view of a system) refuses a module that lacks a part,
+and data of inconsistent shapes (built for T = 2: ``LTVSystem`` checks every field), before any
+work. The data ``make_system``
 returns is what ``mpc.evaluate`` measures costs with (``ltv_system.trajectory_cost``).
 
 Adding a built-in system is one module in this folder and one line below.
 """
-
-import experiment
 
 REGISTRY = {  # name -> import path of its module
     "ltv": "systems.ltv",
@@ -49,5 +48,5 @@ INTERFACE = ("BACKENDS",) + FUNCTIONS  # the parts every system module has
 def refuse_oracle(s):
     """The check of a system without the exact cost-to-go of OPT: TERMINAL_COST 'oracle' is refused."""
     if s.get("TERMINAL_COST") == "oracle":
-        raise experiment.ConfigError(f"TERMINAL_COST: 'oracle' (the exact cost-to-go of the unconstrained LTV problem) "
+        raise ValueError(f"TERMINAL_COST: 'oracle' (the exact cost-to-go of the unconstrained LTV problem) "
                           f"is not defined for SYSTEM {s['SYSTEM']!r}; use myopic, zero or dare")

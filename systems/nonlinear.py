@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-import experiment
 import ltv_system
 import nonlinear_system
 import systems
@@ -28,7 +27,7 @@ class NonlinearPredictions:
 
 def check(s):
     if not math.isinf(s["X_MAX"]):
-        raise experiment.ConfigError(f"X_MAX: the {s['SYSTEM']} system takes input bounds only (X_MAX must be inf)")
+        raise ValueError(f"X_MAX: the {s['SYSTEM']} system takes input bounds only (X_MAX must be inf)")
     systems.refuse_oracle(s)
 
 

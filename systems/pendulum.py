@@ -8,7 +8,6 @@ constant: "bounded" would be the same system). Its gravity coefficient varies wi
 
 import math
 
-import experiment
 import nonlinear_system
 import pendulum
 import systems.nonlinear
@@ -20,7 +19,7 @@ BACKENDS = nonlinear_system.BACKENDS
 def check(s):
     systems.nonlinear.check(s)
     if s["VARIANT"] != "published":
-        raise experiment.ConfigError("VARIANT: the pendulum is a continuous-time model discretized by forward Euler; "
+        raise ValueError("VARIANT: the pendulum is a continuous-time model discretized by forward Euler; "
                                   "it has the variant 'published' only (its weights are constant, so bounded already)")
 
 

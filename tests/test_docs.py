@@ -46,7 +46,7 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     import pandas as pd
     import pytest
 
-    import experiment
+    from harness import config
     import make_docs
 
     regrets = [35.7785, 2.18693, 0.268412, 0.0401, 0.00352411, 0.000411622, 4.41639e-05, 4.07402e-06, 3.55114e-07,
@@ -68,13 +68,13 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     assert make_docs.paper_system_table(paper, (0.1,)) == ["| 0.1 | 0.06674 | 0.096 | 0.11 | 3.305 | 0.016 | 0.017 |"]
     cumulative = paper[paper["noise_type"] == "disturbance"]
     assert make_docs.paper_system_table(cumulative, (0.1,)) == ["| 0.1 | 0.06674 | 0.096 | 0.11 |  |  |  |"]
-    with pytest.raises(experiment.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.2"):
+    with pytest.raises(config.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.2"):
         make_docs.paper_system_table(paper, (0.2,))
     names = ("best-fixed", "averaged", "corrected", "baps", "gaps", "gaps-final", "self-tuning-lambda")
     published = pd.DataFrame({"controller": names * 2, "noise_strength": 0.1, "episode": [0] * 7 + [1] * 7,
                               "regret": [5.0, 15.0, 3.0, 12.0, 0.5, 0.5, 0.7] + [7.0, 16.0, 3.5, 13.0, 0.7, 0.7, 0.5]})
     assert make_docs.published_methods_table(published, (0.1,)) == ["| 0.1 | 6 | 2.6 | 0.54 | 2.1 | 0.1 | 0.1 | 0.1 |"]
-    with pytest.raises(experiment.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.1 is not a noise strength"):
+    with pytest.raises(config.ConfigError, match="BEST_HORIZON_STRENGTHS: 0.1 is not a noise strength"):
         make_docs.published_methods_table(published[published["controller"] != "baps"], (0.1,))
     network = pd.DataFrame({"controller": ["fixed-10", "fixed-100", "best-fixed", "bootstrap-horizon"],
                             "train_steps": 1000, "regret": [40.2012, 0.706875, 0.689607, 1.07952],

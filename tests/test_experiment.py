@@ -5,23 +5,23 @@ import math
 import pandas as pd
 import pytest
 
-import experiment
+from harness import config, store
 
 DEFAULTS = {"NOISE_TYPES": ("disturbance", "full"), "NOISE_STRENGTHS": (0.0, 0.1), "HORIZONS": (10, 20),
             "EPISODE_LENGTH": 100, "BACKEND": "riccati", "OUT_DIR": "data/x", "U_MAX": 0.5, "FRESH": False}
 
 
 def test_overrides_follow_the_documented_rules(capsys):
-    s = experiment.parse_overrides(DEFAULTS, [
+    s = config.parse_overrides(DEFAULTS, [
         "--noise-types=disturbance", "--Noise_Strengths=0.1,0.2", "--horizons=50", "--EPISODE_LENGTH=20",
         "--backend=cvxpy", "--out_dir=/tmp/a,b", "--u_max=1", "--fresh=True"])
     assert s == {"NOISE_TYPES": ("disturbance",), "NOISE_STRENGTHS": (0.1, 0.2), "HORIZONS": (50,),
                  "EPISODE_LENGTH": 20, "BACKEND": "cvxpy", "OUT_DIR": "/tmp/a,b", "U_MAX": 1.0, "FRESH": True}
     assert isinstance(s["U_MAX"], float)
     assert "override: NOISE_STRENGTHS = (0.1, 0.2)" in capsys.readouterr().out
-    s = experiment.parse_overrides(DEFAULTS, ["--noise_types=disturbance,full", "--horizons=(5, 6)", "--u_max=inf"])
+    s = config.parse_overrides(DEFAULTS, ["--noise_types=disturbance,full", "--horizons=(5, 6)", "--u_max=inf"])
     assert s["NOISE_TYPES"] == ("disturbance", "full") and s["HORIZONS"] == (5, 6) and math.isinf(s["U_MAX"])
-    assert experiment.parse_overrides(DEFAULTS, []) == DEFAULTS
+    assert config.parse_overrides(DEFAULTS, []) == DEFAULTS
 
 
 @pytest.mark.parametrize("arg, match", [
@@ -34,27 +34,27 @@ def test_overrides_follow_the_documented_rules(capsys):
     ("horizons=10", "arguments must look like --name=value"),
 ])
 def test_bad_overrides_name_the_setting(arg, match):
-    with pytest.raises(experiment.ConfigError, match=match):
-        experiment.parse_overrides(DEFAULTS, [arg])
+    with pytest.raises(config.ConfigError, match=match):
+        config.parse_overrides(DEFAULTS, [arg])
 
 
 @pytest.mark.parametrize("call, match", [
-    (lambda: experiment.check_numbers("HORIZONS", (0, 10), 1, 100, integer=True), r"HORIZONS: 0 is outside .*\[1, 100\]"),
-    (lambda: experiment.check_numbers("HORIZONS", (10, 10), 1, integer=True), "HORIZONS has duplicated values"),
-    (lambda: experiment.check_numbers("HORIZONS", (), 1), "HORIZONS must not be empty"),
-    (lambda: experiment.check_numbers("NOISE_STRENGTHS", (float("nan"),), 0.0), "NOISE_STRENGTHS: nan is outside"),
-    (lambda: experiment.check_numbers("NOISE_STRENGTHS", (-0.1,), 0.0), "NOISE_STRENGTHS: -0.1 is outside"),
-    (lambda: experiment.check_choices("BACKEND", "osqp", ("riccati", "cvxpy")), "BACKEND: 'osqp' is not one of"),
+    (lambda: config.check_numbers("HORIZONS", (0, 10), 1, 100, integer=True), r"HORIZONS: 0 is outside .*\[1, 100\]"),
+    (lambda: config.check_numbers("HORIZONS", (10, 10), 1, integer=True), "HORIZONS has duplicated values"),
+    (lambda: config.check_numbers("HORIZONS", (), 1), "HORIZONS must not be empty"),
+    (lambda: config.check_numbers("NOISE_STRENGTHS", (float("nan"),), 0.0), "NOISE_STRENGTHS: nan is outside"),
+    (lambda: config.check_numbers("NOISE_STRENGTHS", (-0.1,), 0.0), "NOISE_STRENGTHS: -0.1 is outside"),
+    (lambda: config.check_choices("BACKEND", "osqp", ("riccati", "cvxpy")), "BACKEND: 'osqp' is not one of"),
 ])
 def test_checks_name_the_constant_and_the_range(call, match):
-    with pytest.raises(experiment.ConfigError, match=match):
+    with pytest.raises(config.ConfigError, match=match):
         call()
 
 
 def test_settings_round_trip(tmp_path):
-    started = experiment.now()
-    experiment.write_settings(tmp_path, "run_x.py", DEFAULTS, started, experiment.now())
-    record = experiment.read_settings(tmp_path)
+    started = store.now()
+    store.write_settings(tmp_path, "run_x.py", DEFAULTS, started, store.now())
+    record = store.read_settings(tmp_path)
     assert record["settings"] == DEFAULTS and record["script"] == "run_x.py"
     assert record["wall_time_s"] >= 0 and record["packages"]["numpy"]
     assert {"git_commit", "git_dirty", "python", "started", "finished"} <= set(record)
@@ -62,8 +62,8 @@ def test_settings_round_trip(tmp_path):
 
 def test_writes_leave_only_the_final_files(tmp_path):
     table = pd.DataFrame({"a": [1, 2], "b": ["x", "y"]})
-    experiment.write_table(table, tmp_path / "results.csv")
-    experiment.write_arrays(tmp_path / "arrays.npz", x=pd.Series([1.0]).to_numpy())
+    store.write_table(table, tmp_path / "results.csv")
+    store.write_arrays(tmp_path / "arrays.npz", x=pd.Series([1.0]).to_numpy())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arrays.npz", "results.csv"]
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "results.csv"), table)
 
@@ -79,38 +79,40 @@ def _refusal(capsys, call):
 
 def test_read_table_says_which_script_makes_the_data(tmp_path, capsys):
     path = tmp_path / "results.csv"
-    assert "run `python run_x.py` first" in _refusal(capsys, lambda: experiment.read_table(path, ["a"], "run_x.py"))
+    assert "run `python run_x.py` first" in _refusal(capsys, lambda: store.read_table(path, ["a"], "run_x.py"))
     pd.DataFrame({"a": [1]}).to_csv(path, index=False)
-    assert f"{path} has no settings.json" in _refusal(capsys, lambda: experiment.read_table(path, ["a"], "run_x.py"))
-    experiment.write_settings(tmp_path, "run_x.py", {}, experiment.now(), experiment.now())
-    assert experiment.read_table(path, ["a"], "run_x.py")["a"].tolist() == [1]
-    err = _refusal(capsys, lambda: experiment.read_table(path, ["a", "b"], "run_x.py"))
+    assert f"{path} has no settings.json" in _refusal(capsys, lambda: store.read_table(path, ["a"], "run_x.py"))
+    store.write_settings(tmp_path, "run_x.py", {}, store.now(), store.now())  # no record of its tables
+    assert "written by an older version of this code" in _refusal(capsys, lambda: store.read_table(path, ["a"], "run_x.py"))
+    store.write_settings(tmp_path, "run_x.py", {}, store.now(), store.now(), tables={})
+    assert store.read_table(path, ["a"], "run_x.py")["a"].tolist() == [1]
+    err = _refusal(capsys, lambda: store.read_table(path, ["a", "b"], "run_x.py"))
     assert f"{path} lacks columns ['b']: remake it with `python run_x.py`" in err
-    err = _refusal(capsys, lambda: experiment.read_table(path, ["a"], "run_y.py --out_dir=z"))
+    err = _refusal(capsys, lambda: store.read_table(path, ["a"], "run_y.py --out_dir=z"))
     assert "written by run_x.py, not by run_y.py" in err
 
 
 def test_a_complete_table_holds_every_combination_of_its_settings_once(tmp_path):
     grid = {"noise_type": ("full",), "horizon": (3, 10)}
     table = pd.DataFrame({"noise_type": ["full", "full"], "horizon": [3, 10], "diverged": [False, True]})
-    experiment.check_rows(table, "t.csv", grid)
+    store.check_rows(table, "t.csv", grid)
     for rows, match in [(table.iloc[:1], r"has 1 rows, not one for each of the 2 combinations .* \(1 missing\)"),
                         (pd.concat([table, table.iloc[:1]]), "has 3 rows"),
                         (table.assign(horizon=[3, 11]), r"\(1 missing\)"),
                         (table.assign(horizon=[3, None]), "1 rows have no horizon"),
                         (table.iloc[:0], "has no rows"),
                         (table.assign(diverged=["False", "x"]), "diverged holds values other than True and False")]:
-        with pytest.raises(experiment.DataError, match=match):
-            experiment.check_rows(rows, "t.csv", grid)
+        with pytest.raises(store.DataError, match=match):
+            store.check_rows(rows, "t.csv", grid)
 
 
 def test_the_command_of_a_system_folder_is_the_makefiles():
     """A missing folder of `make systems` is reported with the exact command that makes it."""
-    command = experiment.makefile_command("run_ltv_with_param_noise.py", "data/param_noise_pendulum", "systems")
+    command = store.makefile_command("run_ltv_with_param_noise.py", "data/param_noise_pendulum", "systems")
     assert command == ("run_ltv_with_param_noise.py --system=pendulum --backend=batched "
                        "--out_dir=data/param_noise_pendulum` or `make systems")
-    other = experiment.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
+    other = store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
     assert other.startswith("run_ltv_dynamic_regret_curve_analysis.py --system=<its system>")
-    variables = experiment.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
+    variables = store.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
     assert variables == ("run_adaptive_horizon.py <the settings of the Makefile's adaptive target> "
                          "--out_dir=data/adaptive_horizon_ltv` or `make adaptive")

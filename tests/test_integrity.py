@@ -1,6 +1,6 @@
 """Results that can never be silently wrong: verified chunks and files, one writer per folder.
 
-The sweep protocol of ``experiment.Sweep`` on a tiny in-process sweep (damaged chunks, extra
+The sweep protocol of ``sweeps.Sweep`` on a tiny in-process sweep (damaged chunks, extra
 files, row checks), and the run scripts as a user runs them (damaged finished folders, concurrent
 writers, bad output folders, failed OPT, colliding chunk names).
 """
@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import experiment
+from harness import config, lock, store, sweeps
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("a", "b", "c")
@@ -35,7 +35,7 @@ def _chunk(key):
 
 def _partial_sweep(out, keys=KEYS):
     """A sweep of KEYS into ``out`` with the chunks ``keys`` saved and not finished."""
-    sweep = experiment.Sweep("run_x.py", _settings(out), KEYS)
+    sweep = sweeps.Sweep("run_x.py", _settings(out), KEYS)
     for key in keys:
         table, arrays = _chunk(key)
         sweep.save(key, table, **arrays)
@@ -45,7 +45,7 @@ def _partial_sweep(out, keys=KEYS):
 
 def _finish(out):
     """Resume the sweep in ``out``, computing what is pending; the final table and arrays."""
-    with experiment.Sweep("run_x.py", _settings(out), KEYS) as sweep:
+    with sweeps.Sweep("run_x.py", _settings(out), KEYS) as sweep:
         for key in sweep.pending():
             table, arrays = _chunk(key)
             sweep.save(key, table, **arrays)
@@ -84,7 +84,7 @@ def test_a_damaged_chunk_is_named_and_recomputed(tmp_path, capsys, damage):
     _partial_sweep(tmp_path)
     name, spoil = DAMAGES[damage]
     spoil(tmp_path / "chunks" / name)
-    sweep = experiment.Sweep("run_x.py", _settings(tmp_path), KEYS)
+    sweep = sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
     assert sweep.pending() == ["b"]
     sweep.lock.release()
     assert "recomputing chunk b" in capsys.readouterr().err
@@ -99,7 +99,7 @@ def test_a_damaged_chunk_is_named_and_recomputed(tmp_path, capsys, damage):
 def test_a_chunk_without_manifest_is_recomputed_silently(tmp_path, capsys):
     _partial_sweep(tmp_path)
     (tmp_path / "chunks/c.json").unlink()  # killed between writing the chunk's files and its manifest
-    sweep = experiment.Sweep("run_x.py", _settings(tmp_path), KEYS)
+    sweep = sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
     assert sweep.pending() == ["c"] and not (tmp_path / "chunks/c.csv").exists()
     sweep.lock.release()
     assert "recomputing" not in capsys.readouterr().err
@@ -108,17 +108,17 @@ def test_a_chunk_without_manifest_is_recomputed_silently(tmp_path, capsys):
 def test_finished_files_record_their_checksums_and_rows(tmp_path):
     _partial_sweep(tmp_path)
     _finish(tmp_path)
-    results = experiment.read_settings(tmp_path)["results"]
+    results = store.read_settings(tmp_path)["results"]
     assert results["rows"] == 6
-    assert results["files"] == {name: experiment.file_digest(tmp_path / name)
+    assert results["files"] == {name: store.file_digest(tmp_path / name)
                                 for name in ("results.csv", "trajectories.npz")}
-    again = experiment.Sweep("run_x.py", _settings(tmp_path), KEYS)
+    again = sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
     assert again.complete and again.pending() == []
     again.lock.release()
 
 
 def test_a_chunk_whose_arrays_have_other_rows_is_refused(tmp_path):
-    with experiment.Sweep("run_x.py", _settings(tmp_path), KEYS) as sweep:
+    with sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS) as sweep:
         table, _ = _chunk("a")
         with pytest.raises(ValueError, match=r"chunk a: arrays \{'x': 3\} do not have the table's 2 rows"):
             sweep.save("a", table, x=np.zeros((3, 1)))
@@ -130,44 +130,44 @@ def test_fresh_removes_only_the_files_the_script_writes(tmp_path):
     (tmp_path / "checkpoints/notes.txt").write_text("mine")
     (tmp_path / "results.csv").write_text("a\n1\n")
     settings = _settings(tmp_path, FRESH=True)
-    sweep = experiment.Sweep("run_x.py", settings, KEYS, extra=("checkpoints/step_*.pt",))
+    sweep = sweeps.Sweep("run_x.py", settings, KEYS, extra=("checkpoints/step_*.pt",))
     sweep.lock.release()
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["notes.txt"]
     assert not (tmp_path / "results.csv").exists()
 
 
 def test_the_checksums_cover_the_scripts_own_files(tmp_path):
-    with experiment.Sweep("run_x.py", _settings(tmp_path), KEYS, extra=("training.csv",)) as sweep:
+    with sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS, extra=("training.csv",)) as sweep:
         (tmp_path / "training.csv").write_text("step\n0\n")
         for key in KEYS:
             table, arrays = _chunk(key)
             sweep.save(key, table, **arrays)
         sweep.finish()
     (tmp_path / "training.csv").write_text("step\n1\n")
-    with pytest.raises(experiment.ConfigError, match="training.csv does not match its recorded checksum"):
-        experiment.Sweep("run_x.py", _settings(tmp_path), KEYS, extra=("training.csv",))
+    with pytest.raises(config.ConfigError, match="training.csv does not match its recorded checksum"):
+        sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS, extra=("training.csv",))
 
 
 def test_one_lock_per_folder_names_its_holder(tmp_path):
-    with experiment.FolderLock(tmp_path, "run_x.py").acquire():
-        with pytest.raises(experiment.ConfigError, match=rf"is in use by PID {os.getpid()} since .*run_x.py"):
-            experiment.FolderLock(tmp_path, "run_y.py").acquire()
-        with pytest.raises(experiment.ConfigError, match="in use by PID"):
-            experiment.Sweep("run_x.py", _settings(tmp_path), KEYS)
+    with lock.FolderLock(tmp_path, "run_x.py").acquire():
+        with pytest.raises(config.ConfigError, match=rf"is in use by PID {os.getpid()} since .*run_x.py"):
+            lock.FolderLock(tmp_path, "run_y.py").acquire()
+        with pytest.raises(config.ConfigError, match="in use by PID"):
+            sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
     assert list(tmp_path.iterdir()) == []  # released: the lock file is gone
-    experiment.FolderLock(tmp_path, "run_y.py").acquire().release()
+    lock.FolderLock(tmp_path, "run_y.py").acquire().release()
 
 
 def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path, capsys):
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time, experiment; experiment.FolderLock(sys.argv[1], 'run_x.py').acquire(); "
+        "import sys, time; from harness import lock; lock.FolderLock(sys.argv[1], 'run_x.py').acquire(); "
         "print('locked', flush=True); time.sleep(60)"), str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline() == "locked\n"
-    with pytest.raises(experiment.ConfigError, match=f"in use by PID {holder.pid}"):
-        experiment.FolderLock(tmp_path, "run_y.py").acquire()
+    with pytest.raises(config.ConfigError, match=f"in use by PID {holder.pid}"):
+        lock.FolderLock(tmp_path, "run_y.py").acquire()
     holder.kill()
     holder.wait()
-    experiment.FolderLock(tmp_path, "run_y.py").acquire().release()
+    lock.FolderLock(tmp_path, "run_y.py").acquire().release()
     assert f"taking over the lock of PID {holder.pid}" in capsys.readouterr().err
 
 
@@ -323,6 +323,6 @@ def test_ratios_that_print_alike_get_their_own_chunks(tmp_path):
 
 
 def test_the_lock_serialises_the_perturbation_analysis(tmp_path):
-    with experiment.FolderLock(tmp_path, "run_x.py").acquire():
+    with lock.FolderLock(tmp_path, "run_x.py").acquire():
         result = run("run_perturbation_analysis.py", f"--out_dir={tmp_path}", check=False)
     _one_line_error(result, f"is in use by PID {os.getpid()}")

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import torch
 
-import experiment
+from harness import config, store
 import ltv_system as ls
 import mpc
 import nn_prediction as nnp
@@ -125,8 +125,8 @@ def test_short_run_end_to_end_is_deterministic_and_plots(tmp_path):
     assert table.set_index("train_steps")["mae"].loc[30].iloc[0] == training["mae"][30]
     network = nnp.load_network(a / "checkpoints/step_000030.pt", hidden=32)
     assert network[0].weight.shape == (32, 1)
-    assert experiment.read_settings(a)["settings"]["TRAIN_CHECKPOINTS"] == (5, 30)
-    assert experiment.read_settings(a)["settings"]["TORCH_THREADS"] == 1  # the thread count used is recorded
+    assert store.read_settings(a)["settings"]["TRAIN_CHECKPOINTS"] == (5, 30)
+    assert store.read_settings(a)["settings"]["TORCH_THREADS"] == 1  # the thread count used is recorded
     subprocess.run([sys.executable, str(ROOT / "plot_dynamic_regret.py"), f"--nn_prediction_dir={a}",
                     f"--param_noise_dir={tmp_path}/none", f"--regret_curve_dir={tmp_path}/none",
                     f"--figure_dir={tmp_path}/fig"], cwd=ROOT, check=True, capture_output=True)
@@ -171,7 +171,7 @@ def _cut_in_half(path):
 def test_an_unreadable_saved_file_is_reported_and_made_again(tmp_path, capsys, name, damage):
     import run_ltv_with_nn_predictions as script
 
-    s = experiment.parse_overrides(experiment.constants(vars(script)),
+    s = config.parse_overrides(config.constants(vars(script)),
                                    ["--train_checkpoints=5,30", "--hidden=16", "--episode_length=20"])
     system = ls.make_system(20)
     outputs, training = script.checkpoint_outputs(s, system, tmp_path)

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import experiment
+from harness import config, store
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID_COLUMNS = ["noise_type", "noise_strength", "horizon", "seed", "episode_length", "cost", "opt_cost", "regret",
@@ -43,7 +43,7 @@ def test_reference_script_writes_opt_costs(data):
     assert table["system_seed"].tolist() == [100, 101]
     arrays = np.load(data / "offline/trajectories.npz", allow_pickle=False)
     assert arrays["x"].shape == (2, 31, 2) and arrays["u"].shape == (2, 30, 2)
-    assert experiment.read_settings(data / "offline")["settings"]["SYSTEM_SEEDS"] == (100, 101)
+    assert store.read_settings(data / "offline")["settings"]["SYSTEM_SEEDS"] == (100, 101)
 
 
 def test_grid_script_writes_one_row_per_episode(data):
@@ -314,8 +314,8 @@ def test_settings_file_round_trips(tmp_path, script, args):
     import importlib
     module = importlib.import_module(script[:-3])
     run(script, *args, f"--out_dir={tmp_path}")
-    expected = experiment.parse_overrides(experiment.constants(vars(module)), args + [f"--out_dir={tmp_path}"])
-    record = experiment.read_settings(tmp_path)
+    expected = config.parse_overrides(config.constants(vars(module)), args + [f"--out_dir={tmp_path}"])
+    record = store.read_settings(tmp_path)
     assert record["settings"] == expected
     assert record["script"] == script and record["wall_time_s"] >= 0 and "git_commit" in record
 

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 import experiment
+from harness import config
 import ltv_system
 import systems
 from examples import two_rooms
@@ -64,7 +65,7 @@ def test_a_module_with_a_bad_part_is_refused_naming_the_part(monkeypatch, part, 
     else:
         setattr(module, part, value)
     monkeypatch.setitem(sys.modules, "fake_system", module)
-    with pytest.raises(experiment.ConfigError, match=match):
+    with pytest.raises(config.ConfigError, match=match):
         experiment.system_module({"SYSTEM": "fake_system"})
 
 

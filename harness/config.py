@@ -1,0 +1,189 @@
+"""Settings of a script: UPPER_CASE constants, ``--name=value`` overrides, checks, plug-in paths.
+
+A script declares its settings as UPPER_CASE module constants. ``configure(globals(), argv)``
+collects them and applies overrides given as ``--name=value``:
+
+- the name in any case, with ``-`` or ``_``; unknown names are an error;
+- the value a Python literal (``0.1``, ``(10, 20)``, ``True``), a comma makes a tuple
+  (``--horizons=10,20``), a bare word is a string (``--backend=cvxpy``);
+- the type must match the constant's: an int may stand for a float, a scalar given for a tuple
+  constant becomes a 1-tuple, and a string constant takes the text as it is.
+
+A bad setting is a :class:`ConfigError` (a ``ValueError``): ``configure`` prints it as one line
+and exits with status 2 before any work. A plug-in (a system, say) refuses a setting by raising
+``ValueError`` with a message that names it; ``configure`` reports it the same way.
+
+Like every module of the harness, this one imports no module of the study's mathematics.
+"""
+
+import ast
+import importlib
+import math
+import os
+import sys
+
+
+class ConfigError(ValueError):
+    """A setting given on the command line, or its value, is not allowed."""
+
+
+def constants(namespace):
+    """The UPPER_CASE settings of a script's namespace, in the order they are defined."""
+    allowed = (bool, int, float, str, tuple)
+    return {name: value for name, value in namespace.items()
+            if name.isupper() and not name.startswith("_") and isinstance(value, allowed)}
+
+
+def _literal(text):
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text  # a bare word is a string
+
+
+def _parse(text):
+    value = _literal(text)
+    if isinstance(value, str) and "," in text:
+        value = tuple(_literal(item.strip()) for item in text.split(","))
+    return value
+
+
+def _coerce(name, value, default, text):
+    """``value`` converted to the type of ``default``, or a ConfigError naming the setting."""
+    flag = "--" + name.lower()
+    if isinstance(default, tuple):
+        items = tuple(value) if isinstance(value, (tuple, list)) else (value,)
+        if not default:
+            return items
+        if isinstance(default[0], str) and not isinstance(value, (tuple, list)):
+            items = tuple(item.strip() for item in text.split(","))
+        return tuple(_coerce(name, item, default[0], item if isinstance(item, str) else repr(item))
+                     for item in items)
+    if isinstance(default, str):
+        return text
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str) and value.lower() in ("inf", "-inf", "nan"):
+            return float(value)
+    raise ConfigError(f"{flag}: expected {type(default).__name__}, got {text!r}")
+
+
+def parse_overrides(defaults, argv):
+    """Settings ``defaults`` (name -> value) with the ``--name=value`` overrides of ``argv`` applied."""
+    settings = dict(defaults)
+    for arg in argv:
+        if arg in ("-h", "--help"):
+            lines = [f"  --{name.lower()}={value!r}" for name, value in defaults.items()]
+            print("settings (override with --name=value):\n" + "\n".join(lines))
+            raise SystemExit(0)
+        if not arg.startswith("--") or "=" not in arg:
+            raise ConfigError(f"arguments must look like --name=value, got {arg!r}")
+        key, text = arg[2:].split("=", 1)
+        name = key.replace("-", "_").upper()
+        if name not in defaults:
+            raise ConfigError(f"--{key}: unknown setting; known: {', '.join(n.lower() for n in defaults)}")
+        settings[name] = _coerce(name, _parse(text), defaults[name], text)
+        print(f"override: {name} = {settings[name]!r}")
+    return settings
+
+
+def configure(namespace, argv=None, validate=None, defaults=None):
+    """Settings of a script: its constants with command-line overrides, checked by ``validate``.
+
+    ``defaults(settings)``: values ``(name -> value, what)`` that replace the constants not given
+    on the command line (a system's own seeds, say), each printed with ``what`` it comes from.
+    Errors in the command line or the values exit with status 2 and a one-line message, before
+    any work starts.
+    """
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        settings = check_folders(parse_overrides(constants(namespace), argv))
+        if defaults is not None:
+            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper() for arg in argv if "=" in arg}
+            values, what = defaults(settings)
+            for name, value in values.items():
+                if name in settings and name not in given:
+                    settings[name] = value
+                    print(f"default of {what}: {name} = {value!r}")
+        if validate is not None:
+            validate(settings)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return settings
+
+
+# --- checks of settings ------------------------------------------------------------------------
+
+
+def check_folders(settings):
+    """Folder settings (names ending in ``_DIR`` or ``_DIRS``) not empty, with ``~`` expanded."""
+    out = dict(settings)
+    for name, value in settings.items():
+        if name.endswith("_DIR") or name.endswith("_DIRS"):
+            names = value if isinstance(value, tuple) else (value,)
+            if any(not folder.strip() for folder in names):
+                raise ConfigError(f"{name}: a folder name is empty; give --{name.lower()}=<folder>"
+                                  + (" (several separated by commas, or () for none)" if isinstance(value, tuple)
+                                     else ""))
+            expanded = tuple(os.path.expanduser(folder) for folder in names)
+            out[name] = expanded if isinstance(value, tuple) else expanded[0]
+    return out
+
+
+def check_choices(name, values, allowed):
+    values = values if isinstance(values, tuple) else (values,)
+    if not values:
+        raise ConfigError(f"{name} must not be empty")
+    for value in values:
+        if value not in allowed:
+            raise ConfigError(f"{name}: {value!r} is not one of {allowed}")
+    check_unique(name, values)
+
+
+def check_numbers(name, values, low, high=math.inf, integer=False, allow_inf=False):
+    """Every value in ``[low, high]`` and finite (``allow_inf``: or +inf); no duplicates, not empty."""
+    values = values if isinstance(values, tuple) else (values,)
+    if not values:
+        raise ConfigError(f"{name} must not be empty")
+    for value in values:
+        if integer and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ConfigError(f"{name}: {value!r} is not an integer")
+        if not (math.isfinite(value) or (allow_inf and value == math.inf)) or not low <= value <= high:
+            allowed = f"[{low}, {high}]" + (" or inf" if allow_inf and high < math.inf else "")
+            raise ConfigError(f"{name}: {value!r} is outside the allowed range {allowed}")
+    check_unique(name, values)
+
+
+def check_increasing(name, values):
+    """``values`` strictly increasing (a checkpoint schedule, say)."""
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ConfigError(f"{name} must be strictly increasing, got {values}")
+
+
+# Errors of this size are a thousand times the data (every episode diverges from eps = 1e3 on);
+
+def check_unique(name, values):
+    """A ConfigError naming ``name`` if ``values`` repeats one."""
+    if len(set(values)) != len(values):
+        raise ConfigError(f"{name} has duplicated values: {values}")
+
+
+def load(path):
+    """The module of import path ``path`` (a plug-in), found on sys.path or in the current folder."""
+    here = os.getcwd()
+    added = here not in sys.path
+    if added:
+        sys.path.append(here)
+    try:
+        return importlib.import_module(path)
+    finally:
+        if added:
+            sys.path.remove(here)

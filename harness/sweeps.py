@@ -1,0 +1,252 @@
+"""Resumable, verified sweeps: a run's results saved chunk by chunk in ``OUT_DIR/chunks/``.
+
+Killed at any moment, a rerun with the same settings recomputes only the missing chunks; the
+final files are always assembled from the chunk files, so a resumed run writes the same bytes as
+an uninterrupted one. A rerun with other settings into the same folder is refused unless
+``FRESH``. Nothing is trusted unchecked: every chunk and the finished files carry their
+checksums, a chunk that fails its check is recomputed, finished files that fail it are refused;
+one process at a time writes a folder (:class:`harness.lock.FolderLock`).
+"""
+
+import datetime
+import hashlib
+import json
+import shutil
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from harness.config import ConfigError
+from harness.lock import FolderLock
+from harness.store import (atomic, file_digest, jsonable, mismatch, now, read_record, table_record, write_arrays,
+                           write_settings, write_table)
+
+RESULT_FILES = ("results.csv", "trajectories.npz", "settings.json")
+UNFINGERPRINTED = ("OUT_DIR", "FRESH", "WORKERS", "SCHEDULER")  # settings that do not change what a sweep computes
+
+
+class Sweep:
+    """The chunked, resumable, verified results of one run script in ``settings["OUT_DIR"]``.
+
+    ``keys`` names the chunks in their final order. Use as a context manager (SIGTERM then ends
+    the run like Ctrl-C; the folder's lock is released on every exit)::
+
+        with Sweep(__file__, settings, keys) as sweep:
+            for key in sweep.pending():
+                sweep.save(key, table, x=..., u=...)
+            table = sweep.finish()
+
+    One process at a time: the folder's :class:`FolderLock` is taken before anything in it is
+    read. Every chunk is three files in ``chunks/``: its table (``.csv``), its arrays (``.npz``,
+    first axis = rows) and, written last, a manifest (``.json``) with the settings digest, rows,
+    columns and SHA-256 of the other two. A chunk that fails that check is reported, naming the
+    file, and recomputed. The finished folder holds ``results.csv``, ``trajectories.npz`` (the
+    chunks' arrays concatenated along axis 0, the same rows as the table) and ``settings.json``,
+    which records the checksums of those files and of the script's own files (``extra``: glob
+    patterns relative to OUT_DIR) and the record of each table (``tables``: file name ->
+    :func:`harness.store.table_record`, its row grid; results.csv without a grid by default);
+    ``chunks/`` is gone. ``sweep.complete`` is True when the folder
+    already held the finished results of these settings and they pass the check (``pending()`` is
+    then empty and :meth:`finish` returns the existing table); finished results that fail it are
+    refused with the command that recomputes them.
+    """
+
+    def __init__(self, script, settings, keys, extra=(), tables=None):
+        self.script, self.settings, self.keys = script, settings, list(keys)
+        if len(set(self.keys)) != len(self.keys):
+            raise ValueError(f"chunk names must be unique, got {self.keys}")
+        self.extra = tuple(extra)
+        self.tables = {"results.csv": table_record()} if tables is None else dict(tables)
+        self.out = Path(settings["OUT_DIR"])
+        self.chunks = self.out / "chunks"
+        self.fingerprint = jsonable({k: v for k, v in settings.items() if k not in UNFINGERPRINTED})
+        self.digest = hashlib.sha256(json.dumps(self.fingerprint, sort_keys=True).encode()).hexdigest()
+        self.started = now()
+        self._done = set()
+        self.lock = FolderLock(self.out, script).acquire()
+        try:
+            if settings.get("FRESH"):
+                self._remove_results()
+            self.complete = self._check_existing()
+            self._remove_stale_temporaries()
+            if not self.complete:
+                self._open()
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _extra_files(self):
+        return sorted(path for pattern in self.extra for path in self.out.glob(pattern) if path.is_file())
+
+    def _remove_results(self):
+        for name in RESULT_FILES:
+            (self.out / name).unlink(missing_ok=True)
+        for path in self._extra_files():  # only the files the script writes, not their folders' others
+            path.unlink()
+        shutil.rmtree(self.chunks, ignore_errors=True)
+
+    def _remove_stale_temporaries(self):
+        folders = {self.out, self.chunks, *((self.out / pattern).parent for pattern in self.extra)}
+        for folder in folders:
+            if folder.is_dir():
+                for tmp in folder.glob(".*.tmp"):
+                    tmp.unlink(missing_ok=True)
+
+    def _check_existing(self):
+        """True if the verified results of these settings are there; refuse others' and damaged ones."""
+        records = ((self.out / "settings.json", "results"), (self.chunks / "sweep.json", "partial results"))
+        finished = None
+        for path, what in records:
+            if path.is_file():
+                record = read_record(path)
+                old = {k: v for k, v in record.get("settings", {}).items() if k not in UNFINGERPRINTED}
+                if old != self.fingerprint:
+                    changed = sorted(k for k in set(old) | set(self.fingerprint) if old.get(k) != self.fingerprint.get(k))
+                    raise ConfigError(
+                        f"OUT_DIR {self.out} holds {what} of other settings ({', '.join(changed)} differ); "
+                        "rerun with --fresh=True to replace them, or choose another --out_dir")
+                if what == "results":
+                    finished = record
+        if finished is not None and not self.chunks.exists():
+            files = finished.get("results", {}).get("files")
+            why = ("it was written without checksums (by an older version of this code)" if files is None
+                   else mismatch(self.out, files))
+            if why is not None:
+                raise ConfigError(f"the finished results in {self.out} fail their check: {why}; rerun with "
+                                  "--fresh=True to recompute them")
+            return True
+        leftovers = any((self.out / name).exists() for name in RESULT_FILES) or self._extra_files()
+        if finished is None and not self.chunks.exists() and leftovers:
+            raise ConfigError(f"OUT_DIR {self.out} holds results without their settings.json; "
+                              "rerun with --fresh=True to replace them, or choose another --out_dir")
+        return False
+
+    def _open(self):
+        self.chunks.mkdir(exist_ok=True)
+        state = self.chunks / "sweep.json"
+        if not state.is_file():
+            atomic(state, lambda tmp: Path(tmp).write_text(json.dumps(
+                {"settings": self.fingerprint, "started": self.started.isoformat()}, indent=2) + "\n"))
+            return
+        self.started = datetime.datetime.fromisoformat(read_record(state)["started"])
+        for key in self.keys:
+            why = self._check_chunk(key)
+            if why is None:
+                self._done.add(key)
+            elif why:
+                print(f"{why}: recomputing chunk {key}", file=sys.stderr)
+        print(f"resuming: {len(self._done)} of {len(self.keys)} chunks are already done in {self.chunks}/")
+
+    def _paths(self, key):
+        return self.chunks / f"{key}.csv", self.chunks / f"{key}.npz", self.chunks / f"{key}.json"
+
+    def _check_chunk(self, key):
+        """None if chunk ``key`` is complete and intact; else why not ("" if it was never finished).
+
+        A chunk that fails is removed, so that it is computed again.
+        """
+        table_path, arrays_path, manifest_path = self._paths(key)
+        why = ""  # no manifest: the run stopped while saving this chunk
+        if manifest_path.is_file():
+            try:
+                manifest = json.loads(manifest_path.read_text())
+                if manifest["settings_digest"] != self.digest:
+                    why = f"{manifest_path} was made with other settings"
+                else:
+                    why = mismatch(self.chunks, manifest["files"])
+            except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
+                why = f"{manifest_path} is unreadable ({error})"
+            if why is None:
+                return None
+        for path in self._paths(key):
+            path.unlink(missing_ok=True)
+        return why
+
+    def pending(self):
+        """The keys whose chunk is not done yet, in order."""
+        return [key for key in self.keys if key not in self._done] if not self.complete else []
+
+    def save(self, key, table, **arrays):
+        """Record one finished chunk: its rows and its arrays (first axis = rows)."""
+        rows = {name: a.shape[0] for name, a in arrays.items() if a.shape[0] != len(table)}
+        if rows:
+            raise ValueError(f"chunk {key}: arrays {rows} do not have the table's {len(table)} rows")
+        table_path, arrays_path, manifest_path = self._paths(key)
+        write_arrays(arrays_path, **arrays)
+        write_table(table, table_path)
+        manifest = {"settings_digest": self.digest, "rows": len(table), "columns": list(table.columns),
+                    "files": {p.name: file_digest(p) for p in (table_path, arrays_path)}}
+        atomic(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2) + "\n"))
+        self._done.add(key)  # the manifest is written last: a chunk counts once it exists
+
+    def finish(self):
+        """Assemble the final files from the chunks, write the settings with checksums, remove the chunks."""
+        if self.complete:
+            return pd.read_csv(self.out / "results.csv")
+        missing = self.pending()
+        if missing:
+            raise RuntimeError(f"cannot finish {self.out}: chunks {missing} are missing")
+        tables = [pd.read_csv(self._paths(key)[0]) for key in self.keys]
+        for key, chunk in zip(self.keys, tables):  # the bytes were checked; the reading is checked too
+            manifest = json.loads(self._paths(key)[2].read_text())
+            if len(chunk) != manifest["rows"] or list(chunk.columns) != manifest["columns"]:
+                raise RuntimeError(f"chunk {self._paths(key)[0]} reads back as {len(chunk)} rows of "
+                                   f"{list(chunk.columns)}, not as saved")
+        table = pd.concat(tables, ignore_index=True)
+        write_table(table, self.out / "results.csv")
+        arrays = [np.load(self._paths(key)[1], allow_pickle=False) for key in self.keys]
+        write_arrays(self.out / "trajectories.npz",
+                     **{name: np.concatenate([a[name] for a in arrays]) for name in arrays[0].files})
+        files = {name: file_digest(self.out / name) for name in ("results.csv", "trajectories.npz")}
+        files.update({str(path.relative_to(self.out)): file_digest(path) for path in self._extra_files()})
+        write_settings(self.out, self.script, self.settings, self.started, now(),
+                       results={"rows": len(table), "files": files}, tables=self.tables)
+        shutil.rmtree(self.chunks)
+        return table
+
+    def __enter__(self):
+        def stop(signum, frame):
+            raise KeyboardInterrupt(f"signal {signum}")
+        self._previous = signal.signal(signal.SIGTERM, stop)
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        signal.signal(signal.SIGTERM, self._previous)
+        self.lock.release()
+        if kind is KeyboardInterrupt:
+            print(f"\ninterrupted: {len(self._done)} of {len(self.keys)} chunks are saved in {self.chunks}/; "
+                  "rerun the same command to resume", file=sys.stderr)
+            raise SystemExit(130)
+        return False
+
+
+def open_sweep(script, settings, keys, extra=(), tables=None):
+    """A :class:`Sweep`, or exit with status 2 and a one-line message if OUT_DIR cannot be used."""
+    try:
+        return Sweep(script, settings, keys, extra, tables)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def summary(sweep, table, started):
+    """The closing line of a sweep: episodes, the flagged ones, failed solves, wall time, where to.
+
+    Flagged rows: ``diverged`` (cost not finite or beyond ``mpc.DIVERGENCE_FACTOR`` x OPT) and
+    ``opt_failed`` (OPT has no solution, so regret is undefined); failed solves are the windows
+    without a solution (u = 0 applied), summed over the rows.
+    """
+    if sweep.complete:
+        return (f"{sweep.out}/ already holds the complete results of these settings "
+                "(--fresh=True recomputes them)")
+    counts = [f"{len(table)} episodes", f"{int(table['diverged'].sum()) if 'diverged' in table else 0} diverged"]
+    if "opt_failed" in table and table["opt_failed"].any():
+        counts.append(f"{int(table['opt_failed'].sum())} with failed OPT (regret undefined)")
+    if "failed_solves" in table and table["failed_solves"].any():
+        counts.append(f"{int(table['failed_solves'].sum())} failed solves in "
+                      f"{int((table['failed_solves'] > 0).sum())} episodes")
+    return (f"{', '.join(counts)} (flagged in results.csv), "
+            f"{(now() - started).total_seconds():.2f} s wall -> {sweep.out}/")
