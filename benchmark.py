@@ -73,6 +73,7 @@ import pandas as pd
 import experiment
 from harness import config, store
 import ltv_system
+from predictions import noise_models
 import mpc
 import run_ltv_dynamic_regret_curve_analysis as curve
 import run_ltv_with_param_noise as grid
@@ -271,8 +272,8 @@ def parallel_sweep(s):
 
 def adaptive_controllers(T):
     """Rows of the adaptive-horizon benchmark at T: the script end to end, one fixed horizon, each controller."""
-    import adaptive
-    import noise_models
+    from controllers import adaptive
+    from predictions import noise_models
     import run_adaptive_horizon
     from systems import double_integrator
 
@@ -326,7 +327,7 @@ def main(argv=None):
     rows, max_du = [], 0.0
     for i, k in enumerate(s["CVXPY_HORIZONS"]):
         noise_type = grid.NOISE_TYPES[i % len(grid.NOISE_TYPES)]
-        predictions = ltv_system.noisy_predictions(system, k, (noise_type,), (s["CVXPY_NOISE_STRENGTH"],),
+        predictions = noise_models.noisy_predictions(system, k, (noise_type,), (s["CVXPY_NOISE_STRENGTH"],),
                                                    (grid.SEEDS[0],))
         t0 = time.perf_counter()
         slow = mpc.run_mpc(system, predictions, "cvxpy")
@@ -336,7 +337,7 @@ def main(argv=None):
                      "value": seconds})
         print(f"cvxpy, k = {k:3d}: {seconds:.2f} s per episode")
     for k in s["CONSTRAINED_HORIZONS"]:
-        predictions = ltv_system.noisy_predictions(system, k, ("full",), (s["CVXPY_NOISE_STRENGTH"],),
+        predictions = noise_models.noisy_predictions(system, k, ("full",), (s["CVXPY_NOISE_STRENGTH"],),
                                                    (grid.SEEDS[0],))
         inputs = {}
         for backend in ("dpp", "cvxpy"):

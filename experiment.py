@@ -13,7 +13,7 @@ import math
 
 import ltv_system
 import mpc
-import noise_models
+from predictions import noise_models
 import parallel
 import systems
 from harness import config, store

@@ -484,7 +484,7 @@ class Predictions:
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "scale", scale)
         # The data the errors do not touch is the clipped base: clipped here once, not per offset.
-        object.__setattr__(self, "_clipped_base", _clip(base.copy(), self.layout))
+        object.__setattr__(self, "_clipped_base", clip(base.copy(), self.layout))
 
     @property
     def T(self):
@@ -594,7 +594,7 @@ class PredictionBlock:
         z[..., c.stop:] = self.clipped_base[..., rows, c.stop:]
         np.multiply(self.scale[..., None, None], self.values[..., :active, j, :], out=z[..., c])
         z[..., c] += self.base[..., rows, c]
-        return _clip(z, self.layout, c)
+        return clip(z, self.layout, c)
 
     def offset(self, j):
         """Predicted fields of step ``t + j`` for the block's first :meth:`active` solves: ``[*batch_shape, active, ...]``."""
@@ -608,10 +608,10 @@ class PredictionBlock:
                             self.batch_shape + (rows.size, self.layout.size)).copy()
         if self.values is not None:
             z[..., self.columns] += self.scale[..., None, None] * self.values[..., rows, n - 1, :]
-        return self.layout.fields(_clip(z, self.layout))
+        return self.layout.fields(clip(z, self.layout))
 
 
-def _clip(z, layout, columns=slice(None)):
+def clip(z, layout, columns=slice(None)):
     """Clip the Q, R and terminal-Q diagonals of flat data (those in ``columns``) below at CLIP_MIN, in place."""
     start, stop, _ = columns.indices(layout.size)
     for diagonal in layout.diagonals:
@@ -619,30 +619,3 @@ def _clip(z, layout, columns=slice(None)):
         inside = slice(first, min(diagonal.stop, stop), diagonal.step)
         np.maximum(z[..., inside], CLIP_MIN, out=z[..., inside])
     return z
-
-
-def noisy_predictions(system, k, noise_types, noise_strengths, seeds, draw_entries=None, noise_model="iid"):
-    """Predictions of the error models, batch shape ``[N, E, S]``.
-
-    Entry ``[i, e, s]`` is the episode of noise type ``noise_types[i]`` and strength
-    ``noise_strengths[e]`` with noise seed ``seeds[s]``. The unit draws depend on the type and
-    seed only, so all strengths share them; they are drawn a block of solves at a time.
-    ``noise_model``: how the errors depend on the lookahead and on time (``noise_models``; "iid",
-    the published :class:`ErrorDraws`, is the default). ``draw_entries``: see
-    :func:`prediction_errors`. Horizon ``k = 0`` (no predictions) is the window of the current
-    step alone with the disturbance unknown (predicted 0) and no errors: with the "dare" terminal
-    cost, the LQR law.
-    """
-    import noise_models
-
-    if isinstance(noise_types, str):
-        raise ValueError(f"noise_types must be a sequence of names, got the string {noise_types!r}")
-    eps = check_noise_strength(noise_strengths).reshape(-1, 1)
-    noise_types = tuple(noise_types)
-    base = step_data(system)
-    if k == 0:
-        base[:, system.layout.slices["w"]] = 0.0
-        shape = (len(noise_types), len(eps), len(seeds))
-        return Predictions(base=np.broadcast_to(base, shape + base.shape), k=1, layout=system.layout)
-    draws = noise_models.draws(noise_model, system, k, noise_types, tuple(int(s) for s in seeds), draw_entries)
-    return Predictions(base=base, k=k, layout=system.layout, errors=draws, scale=eps)

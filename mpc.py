@@ -314,7 +314,7 @@ def solve_opt(system, u_max=np.inf, x_max=np.inf, solver="cvxpy"):
         if solver not in OPT_SOLVERS:
             raise ValueError(f"solver must be one of {OPT_SOLVERS}, got {solver!r}")
         if solver == "batched":
-            import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
+            from solvers import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
 
             x, u, status = qp_batched.solve_episode(system, u_max, x_max)
         else:
@@ -333,11 +333,11 @@ def solve_opt(system, u_max=np.inf, x_max=np.inf, solver="cvxpy"):
     for t in range(T - 1, -1, -1):
         K[t], kff[t], P_all[t], p_all[t] = riccati_step(P_all[t + 1], p_all[t + 1], system.Q[t], system.R[t],
                                                         system.xbar[t], Ad[t], Bd[t], c[t])
-    x, u = _rollout_gains(system, K, kff)
+    x, u = rollout_gains(system, K, kff)
     return Opt(K=K, kff=kff, P=P_all, p=p_all, x=x, u=u, cost=float(ltv_system.trajectory_cost(system, x, u)))
 
 
-def _rollout_gains(system, K, kff):
+def rollout_gains(system, K, kff):
     """True closed loop of ``u_t = -K_t x_t - kff_t`` from ``x_0 = 0`` (batched over leading axes)."""
     T, n, m = system.T, system.layout.n, system.layout.m
     lead = kff.shape[:-2]
@@ -400,10 +400,10 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     inaccurate = failed = np.zeros(predictions.batch_shape, dtype=int)
     with np.errstate(over="ignore", invalid="ignore"):
         if backend == "riccati":
-            x, u = _rollout_gains(system, *window_gains(predictions, system.variant, terminal_cost, opt))
+            x, u = rollout_gains(system, *window_gains(predictions, system.variant, terminal_cost, opt))
         elif backend == "batched":
             terminal = terminal_values(predictions, system.variant, terminal_cost, opt)
-            import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
+            from solvers import qp_batched  # compiled by numba: imported only where used (0.5 s at start-up)
 
             x, u, inaccurate, failed = qp_batched.rollout(system, predictions, terminal, u_max, x_max, progress)
         else:

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.ticker import LogLocator, NullLocator, ScalarFormatter
 
-import asymptotics
+from metrics import asymptotics
 from harness import config, store
 import plotting
 

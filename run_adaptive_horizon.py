@@ -39,14 +39,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-import adaptive
-import adaptive_varying
+from controllers import adaptive
+from controllers import adaptive_varying
 import experiment
 from harness import config, store, sweeps
 import ltv_system
 import mpc
-import noise_models
-
+from predictions import noise_models
 # -----------------------------------------------------------------------------------------------
 PREDICTIONS = "noise"  # "noise": NOISE_MODEL's errors on the true data; "network": a trained network's predictions
 # (NETWORK_DIR; --system=ltv; then the noise settings, SEEDS and EPISODES do not apply and must stay at their defaults)
@@ -321,7 +320,7 @@ def time_varying_chunk(s, noise_type, eps):
                 K_k, kff_k = mpc.window_gains(predictions, system.variant, s["TERMINAL_COST"], opt)
                 gains.append((K_k[0, 0], kff_k[0, 0]))
                 with np.errstate(over="ignore", invalid="ignore"):
-                    rollout = _rollout(system, predictions, *mpc._rollout_gains(system, K_k, kff_k))
+                    rollout = _rollout(system, predictions, *mpc.rollout_gains(system, K_k, kff_k))
             else:
                 rollout = experiment.run_online(sys_s, system, predictions, False)
             runs.setdefault(f"fixed-{k}", []).append(mpc.evaluate(system, opt, rollout))

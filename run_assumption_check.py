@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-import assumptions
+from metrics import assumptions
 import experiment
 from harness import config, lock, store
 import ltv_system

@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-import best_horizon
+from metrics import best_horizon
 import experiment
 from harness import config, store, sweeps
 import ltv_system
+from predictions import noise_models
 import mpc
 
 # -----------------------------------------------------------------------------------------------
@@ -48,7 +49,7 @@ def validate(s):
 def chunk(s, T, k):
     """Rows of every episode of horizon k at episode length T."""
     system = ltv_system.make_system(T, s["SYSTEM_SEED"], s["VARIANT"])
-    predictions = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
+    predictions = noise_models.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], s["SEEDS"])
     metrics = mpc.evaluate(system, mpc.solve_opt(system), mpc.run_mpc(system, predictions))
     metrics = {name: metrics[name] for name in ("regret", "opt_cost", "sum_e2", "diverged")}
     table = store.grid_table(metrics, noise_type=s["NOISE_TYPES"], noise_strength=s["NOISE_STRENGTHS"],

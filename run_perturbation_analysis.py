@@ -27,8 +27,7 @@ import experiment
 from harness import config, lock, store
 import ltv_system
 import mpc
-import perturbation_analysis as pa
-
+from metrics import perturbation_analysis as pa
 # -----------------------------------------------------------------------------------------------
 EPISODE_LENGTH = 100  # T, steps
 SYSTEM_SEED = 100  # seed of the disturbance w of the true system

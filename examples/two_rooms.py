@@ -23,7 +23,7 @@ with the comfort reference ``xbar(s) = (1 + 0.5 sin(DAY s), 0.5 - 0.5 sin(DAY s)
 room warm by day, the bedroom by night). These are the data of an ``ltv_system.LTVSystem``
 (variant "published"): time-leading arrays ``Q [T+1, n, n]``, ``R [T, m, m]``, ``xbar [T+1, n]``,
 ``A [T, n, n]``, ``B [T, n, m]``, ``w [T, n]`` of any n and m (here 2 and 2; the dimensions come
-from the data), so the study's error models (``ltv_system.noisy_predictions``), OPT and every
+from the data), so the study's error models (``noise_models.noisy_predictions``), OPT and every
 backend of ``mpc.run_mpc`` apply unchanged.
 
 The module is a system plug-in (the interface of ``systems/__init__.py``): the constant

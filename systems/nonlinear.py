@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import ltv_system
-import nonlinear_system
+from predictions import noise_models
+from dynamics import nonlinear_system
 import systems
 
 BACKENDS = nonlinear_system.BACKENDS
@@ -36,7 +37,7 @@ def make_system(s, T):
 
 
 def noisy_predictions(s, system, k, seeds):
-    linear = ltv_system.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds,
+    linear = noise_models.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds,
                                           noise_model=s.get("NOISE_MODEL", "iid"))
     gamma_hat = nonlinear_system.predicted_gamma(s["GAMMA"], system.T, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"],
                                                  seeds)

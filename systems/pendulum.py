@@ -8,8 +8,9 @@ constant: "bounded" would be the same system). Its gravity coefficient varies wi
 
 import math
 
-import nonlinear_system
-import pendulum
+from dynamics import nonlinear_system
+from dynamics import pendulum
+from predictions import noise_models
 import systems.nonlinear
 from systems.nonlinear import NonlinearPredictions
 
@@ -28,8 +29,8 @@ def make_system(s, T):
 
 
 def noisy_predictions(s, system, k, seeds):
-    linear = pendulum.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds,
-                                        s.get("NOISE_MODEL", "iid"))
+    linear = noise_models.noisy_predictions(system, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds,
+                                            pendulum.DRAW_ENTRIES, s.get("NOISE_MODEL", "iid"))  # its perturbed entries
     gravity_hat = pendulum.predicted_gravity(system.T, k, s["NOISE_TYPES"], s["NOISE_STRENGTHS"], seeds)
     return NonlinearPredictions(linear, gravity_hat)
 

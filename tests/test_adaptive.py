@@ -14,11 +14,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import adaptive
+from controllers import adaptive
 import experiment
 import ltv_system as ls
 import mpc
-import noise_models
+from predictions import noise_models
 import run_adaptive_horizon
 from systems import double_integrator as di
 
@@ -69,7 +69,7 @@ def test_fixed_horizons_and_opt_equal_receding_horizon_mpc():
     system, episode = _episode(300)
     s = {"NOISE_TYPES": ("disturbance",), "NOISE_STRENGTHS": (EPS,), "NOISE_MODEL": "cumulative"}
     for k in (0, 1, 3, 7):
-        predictions = ls.noisy_predictions(system, k, ("disturbance",), (EPS,), (0,), noise_model="cumulative")
+        predictions = noise_models.noisy_predictions(system, k, ("disturbance",), (EPS,), (0,), noise_model="cumulative")
         rollout = mpc.run_mpc(system, predictions, terminal_cost="dare")
         u, cost = episode.fixed(k)
         np.testing.assert_allclose(u, rollout.u[0, 0, 0], rtol=1e-9, atol=1e-12)
@@ -287,7 +287,7 @@ def test_the_script_writes_every_controller_and_resumes(tmp_path):
 def test_averaged_predictions_are_the_record_weighted_means_of_what_was_received():
     T, k = 8, 4
     system = ls.make_system(T, 100, "published")
-    predictions = ls.noisy_predictions(system, k, ("full", "disturbance"), (0.3,), (200, 201))
+    predictions = noise_models.noisy_predictions(system, k, ("full", "disturbance"), (0.3,), (200, 201))
     dense = predictions.dense()
     received = system.layout.flatten({name: dense[name] for name in ls.FIELDS})  # [..., solve, lookahead, size]
     out = adaptive.averaged_predictions(predictions, system).dense()
@@ -351,7 +351,7 @@ def _corrected_by_its_definition(system, received, averaged):
 def test_corrected_predictions_follow_their_definition(noise_model, noise_types):
     T, k = 9, 4
     system = ls.make_system(T, 100, "published")
-    predictions = ls.noisy_predictions(system, k, noise_types, (0.3,), (200, 201), noise_model=noise_model)
+    predictions = noise_models.noisy_predictions(system, k, noise_types, (0.3,), (200, 201), noise_model=noise_model)
     received, averaged = _flat(system, predictions), _flat(system, adaptive.averaged_predictions(predictions, system))
     corrected = _flat(system, adaptive.corrected_predictions(predictions, system))
     expected = _corrected_by_its_definition(system, received, averaged)
@@ -364,7 +364,7 @@ def test_corrected_predictions_follow_their_definition(noise_model, noise_types)
 def test_corrected_predictions_use_only_the_truths_already_revealed():
     T, k, t0 = 30, 10, 12
     system = ls.make_system(T, 100, "published")
-    predictions = ls.noisy_predictions(system, k, ("disturbance",), (0.5,), (200,), noise_model="cumulative")
+    predictions = noise_models.noisy_predictions(system, k, ("disturbance",), (0.5,), (200,), noise_model="cumulative")
     changed = system.__class__(**{**vars(system), "w": np.where(np.arange(T)[:, None] >= t0, 0.0, system.w)})
     one, other = (_flat(system, adaptive.corrected_predictions(predictions, truth)) for truth in (system, changed))
     np.testing.assert_array_equal(one[..., :t0 + 1, :, :], other[..., :t0 + 1, :, :])  # solves <= t0 know steps < t0
@@ -396,9 +396,9 @@ def test_the_own_rules_beat_the_best_fixed_horizon_on_the_paper_system(rule, noi
     seeds, eps = (200, 201, 202), (0.05, 0.5)
     best = np.full((len(noise_types), 2, 3), np.inf)
     for k in range(1, 41):
-        predictions = ls.noisy_predictions(system, k, noise_types, eps, seeds, noise_model=noise_model)
+        predictions = noise_models.noisy_predictions(system, k, noise_types, eps, seeds, noise_model=noise_model)
         best = np.minimum(best, mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"])
-    predictions = ls.noisy_predictions(system, 40, noise_types, eps, seeds, noise_model=noise_model)
+    predictions = noise_models.noisy_predictions(system, 40, noise_types, eps, seeds, noise_model=noise_model)
     own = mpc.evaluate(system, opt, mpc.run_mpc(system, adaptive.TIME_VARYING_RULES[rule](predictions, system)))
     assert np.all(own["regret"].mean(axis=-1) < best.mean(axis=-1))
 
@@ -413,13 +413,13 @@ def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     assert len(table) == 6 * 2 * 2 and table["cost_vs_lqr"].isna().all()
     system = ls.make_system(20, 100, "published")
     opt = mpc.solve_opt(system)
-    predictions = ls.noisy_predictions(system, 20, ("disturbance", "full"), (0.1,), (200, 201))
+    predictions = noise_models.noisy_predictions(system, 20, ("disturbance", "full"), (0.1,), (200, 201))
     for rule, build in adaptive.TIME_VARYING_RULES.items():
         regret = mpc.evaluate(system, opt, mpc.run_mpc(system, build(predictions, system)))["regret"][:, 0, :]
         rows = table[table["controller"] == rule].sort_values(["noise_type", "seed"])
         np.testing.assert_allclose(rows["regret"].to_numpy(), regret.ravel(), rtol=1e-12)
     for k in (1, 5, 20):
-        predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), (0.1,), (200, 201))
+        predictions = noise_models.noisy_predictions(system, k, ("disturbance", "full"), (0.1,), (200, 201))
         regret = mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))["regret"][:, 0, :]
         rows = table[table["controller"] == f"fixed-{k}"].sort_values(["noise_type", "seed"])
         np.testing.assert_allclose(rows["regret"].to_numpy(), regret.ravel(), rtol=1e-12)

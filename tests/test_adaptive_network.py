@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import adaptive
+from controllers import adaptive
 import ltv_system as ls
 import mpc
 import run_adaptive_horizon
@@ -121,11 +121,11 @@ def test_the_rule_reads_no_future_data():
     for t in (5, 12, 20, 29):
         data = ls.step_data(system)
         data[t:] += 0.5 * rng.standard_normal(data[t:].shape) * (data[t:] != 0)
-        changed = ls.from_step_data(ls._clip(data, system.layout), system.layout, system.variant, system.system_seed)
+        changed = ls.from_step_data(ls.clip(data, system.layout), system.layout, system.variant, system.system_seed)
         np.testing.assert_array_equal(_horizons(base, changed)[: t + 1], chosen[: t + 1])
     past = ls.step_data(system)
     past[:10] += 0.5 * rng.standard_normal(past[:10].shape) * (past[:10] != 0)
-    changed = ls.from_step_data(ls._clip(past, system.layout), system.layout, system.variant, system.system_seed)
+    changed = ls.from_step_data(ls.clip(past, system.layout), system.layout, system.variant, system.system_seed)
     assert not np.array_equal(_horizons(base, changed), chosen)  # what was revealed does matter
 
 

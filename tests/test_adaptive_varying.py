@@ -13,11 +13,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import adaptive
-import adaptive_varying as av
+from controllers import adaptive
+from controllers import adaptive_varying as av
 import ltv_system as ls
 import mpc
-import noise_models
+from predictions import noise_models
 from systems import double_integrator as di
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_on_the_gaps_benchmark_the_window_controllers_are_adaptive_s(name):
 def test_the_feedforward_of_trusted_predictions_is_the_window_s_own():
     T, k = 30, 8
     system = ls.make_system(T, 100, "published")
-    predictions = ls.noisy_predictions(system, k, ("disturbance",), (0.3,), (200,))
+    predictions = noise_models.noisy_predictions(system, k, ("disturbance",), (0.3,), (200,))
     K, kff = mpc.window_gains(predictions, system.variant)
     window = av.sensitivities(system, k)
     episode = av.Episode(system=system, K=K[0, 0], kff=kff[0, 0], cost=np.ones(1), window=window,
@@ -145,7 +145,7 @@ def test_the_script_runs_the_published_controllers_on_the_paper_system(tmp_path)
     made = av.players(["baps", "gaps", "gaps-final", "self-tuning-lambda"], 3, 20, 2)
     for e in range(2):
         seeds = (200 + 1_000_003 * e, 201 + 1_000_003 * e)
-        runs = [ls.noisy_predictions(system, k, ("disturbance",), (0.1,), seeds) for k in (2, 10, 20)]
+        runs = [noise_models.noisy_predictions(system, k, ("disturbance",), (0.1,), seeds) for k in (2, 10, 20)]
         gains = [tuple(g[0, 0] for g in mpc.window_gains(p, system.variant)) for p in runs]
         cost = np.array([mpc.evaluate(system, opt, mpc.run_mpc(system, p))["cost"][0, 0] for p in runs])
         outcomes = av.play(made, ["baps", "gaps", "gaps-final", "self-tuning-lambda"], system, gains, cost, window,

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import assumptions as asm
+from metrics import assumptions as asm
 import ltv_system as ls
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import asymptotics
-
+from metrics import asymptotics
 ROOT = Path(__file__).resolve().parents[1]
 
 

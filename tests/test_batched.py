@@ -10,10 +10,10 @@ import pytest
 
 import experiment
 import ltv_system as ls
+from predictions import noise_models
 import mpc
-import nonlinear_system
-import qp_batched
-
+from dynamics import nonlinear_system
+from solvers import qp_batched
 ROOT = Path(__file__).resolve().parents[1]
 TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10, "max_iter": 500}
 
@@ -27,7 +27,7 @@ def tight(monkeypatch):
 
 def test_without_bounds_it_is_the_riccati_backend():
     system = ls.make_system(30, 100)
-    predictions = ls.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.5), (200,))
+    predictions = noise_models.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.5), (200,))
     batched = mpc.run_mpc(system, predictions, "batched")
     assert np.abs(batched.u - mpc.run_mpc(system, predictions).u).max() <= 1e-9
     assert np.all(batched.failed_solves == 0) and np.all(batched.inaccurate_solves == 0)
@@ -38,7 +38,7 @@ def test_the_default_grid_first_horizons_equal_dpp(tight, k):
     """The default constrained grid (T = 100, |u| <= 0.5) at its first horizons, both noise settings,
     a small and the largest error strength."""
     system = ls.make_system(100, 100)
-    predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), (0.1, 1.0), (200,))
+    predictions = noise_models.noisy_predictions(system, k, ("disturbance", "full"), (0.1, 1.0), (200,))
     batched = mpc.run_mpc(system, predictions, "batched", u_max=0.5)
     dpp = mpc.run_mpc(system, predictions, "dpp", u_max=0.5)
     assert np.abs(batched.u).max() > 0.5 - 1e-9  # the bound binds
@@ -118,7 +118,7 @@ def test_padded_short_windows_are_the_short_windows(tight):
 
 def test_an_infeasible_state_box_is_a_failed_solve_with_zero_input():
     system = ls.make_system(10, 100)
-    predictions = ls.noisy_predictions(system, 3, ("none",), (0.0,), (0,))
+    predictions = noise_models.noisy_predictions(system, 3, ("none",), (0.0,), (0,))
     rollout = mpc.run_mpc(system, predictions, "batched", u_max=0.01, x_max=1e-4)  # as in test_mpc: infeasible
     assert rollout.failed_solves.item() == 10 and np.all(rollout.u == 0.0)
 

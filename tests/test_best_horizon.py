@@ -8,11 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import best_horizon as bh
+from metrics import best_horizon as bh
 import ltv_system as ls
 import mpc
-import perturbation_analysis as pa
-
+from metrics import perturbation_analysis as pa
 ROOT = Path(__file__).resolve().parents[1]
 
 

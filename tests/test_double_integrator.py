@@ -12,7 +12,7 @@ from scipy.linalg import solve_discrete_are
 import experiment
 import ltv_system as ls
 import mpc
-import noise_models
+from predictions import noise_models
 from systems import double_integrator as di
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,7 @@ def test_horizon_zero_is_the_lqr_law():
 
 def test_every_window_has_the_terminal_cost_p_also_where_it_is_cut_at_t():
     system = di.make_system({"SYSTEM_SEED": 0}, 12)
-    predictions = ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
+    predictions = noise_models.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
     P, p = mpc.terminal_values(predictions, system.variant, "dare")
     np.testing.assert_allclose(P, np.broadcast_to(di.matrices()[-1], P.shape), rtol=1e-12)
     assert np.all(p == 0)
@@ -70,7 +70,7 @@ def test_every_window_has_the_terminal_cost_p_also_where_it_is_cut_at_t():
 def test_cumulative_errors_sum_the_shared_sequence_along_the_window():
     system = di.make_system({"SYSTEM_SEED": 0}, 30)
     k, eps, seed = 6, 0.025, 4
-    predictions = ls.noisy_predictions(system, k, ("none", "disturbance"), (eps,), (seed,), noise_model="cumulative")
+    predictions = noise_models.noisy_predictions(system, k, ("none", "disturbance"), (eps,), (seed,), noise_model="cumulative")
     w_hat = predictions.dense()["w"]  # [2, 1, 1, T, k, 4]
     rng = np.random.RandomState(seed)
     rng.uniform(-1, 1, size=(4, 30))  # the first block is that code's disturbance
@@ -86,7 +86,7 @@ def test_cumulative_errors_sum_the_shared_sequence_along_the_window():
 
 def test_cumulative_errors_drawn_in_blocks_are_the_whole_episode_errors(monkeypatch):
     system = di.make_system({"SYSTEM_SEED": 0}, 40)
-    predictions = ls.noisy_predictions(system, 7, ("disturbance",), (0.1, 0.3), (0, 9), noise_model="cumulative")
+    predictions = noise_models.noisy_predictions(system, 7, ("disturbance",), (0.1, 0.3), (0, 9), noise_model="cumulative")
     whole = mpc.run_mpc(system, predictions, terminal_cost="dare")
     monkeypatch.setattr(ls, "BLOCK_BYTES", 8 * 7 * 4 * 2 * 3)  # three solves a block
     blocked = mpc.run_mpc(system, predictions, terminal_cost="dare")
@@ -141,7 +141,7 @@ def test_decaying_errors_are_the_iid_errors_scaled_by_the_time_of_the_prediction
         for t0, t1 in [(0, 30), (4, 9)]:
             factor = (1.0 + np.arange(t0, t1)) ** -beta
             np.testing.assert_array_equal(decaying.solves(t0, t1), iid.solves(t0, t1) * factor[:, None, None])
-    same = [mpc.run_mpc(system, ls.noisy_predictions(system, 7, ("full",), (0.3,), (200,), noise_model=m)).u
+    same = [mpc.run_mpc(system, noise_models.noisy_predictions(system, 7, ("full",), (0.3,), (200,), noise_model=m)).u
             for m in ("iid", "decaying:0")]
     np.testing.assert_array_equal(same[0], same[1])
 

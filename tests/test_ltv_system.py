@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import ltv_system as ls
+from predictions import noise_models
 
 
 def test_data_at_step_zero_published_and_paper_text():
@@ -126,7 +127,7 @@ def test_noise_none_draws_nothing():
 def test_predictions_add_scaled_errors_to_the_window_data_and_clip():
     sys = ls.make_system(15)
     eps = (0.0, 0.3, 5.0)
-    p = ls.noisy_predictions(sys, 6, ("disturbance", "full"), eps, (200, 201))
+    p = noise_models.noisy_predictions(sys, 6, ("disturbance", "full"), eps, (200, 201))
     layout = sys.layout
     dense = layout.flatten(p.dense())
     assert p.batch_shape == (2, 3, 2) and dense.shape == (2, 3, 2, 15, 6, 26) and p.dense()["B"].shape[-2:] == (2, 2)
@@ -159,7 +160,7 @@ def test_drawn_blocks_of_solves_are_the_whole_episode_draws(noise_types):
 
 def test_blocks_of_solves_hold_at_most_the_budget_and_cover_the_episode():
     sys = ls.make_system(40)
-    p = ls.noisy_predictions(sys, 10, ("disturbance",), (0.1,), (200, 201, 202))
+    p = noise_models.noisy_predictions(sys, 10, ("disturbance",), (0.1,), (200, 201, 202))
     per_solve = 8 * 10 * 2 * 3  # k x drawn columns x episodes, float64
     for budget, size in [(per_solve * 7, 7), (1, 1), (2**40, 40)]:
         blocks = list(p.blocks(budget))
@@ -179,9 +180,9 @@ def test_blocks_of_solves_hold_at_most_the_budget_and_cover_the_episode():
     (lambda: ls.prediction_errors("some", 10, 2, 0), "noise_type must be one of"),
     (lambda: ls.prediction_errors("full", 10, 0, 0), r"k must be in \[1, 10\]"),
     (lambda: ls.prediction_errors("full", 10, 11, 0), r"k must be in \[1, 10\]"),
-    (lambda: ls.noisy_predictions(ls.make_system(5), 2, ("full",), (-0.1,), (0,)), "noise_strength must be finite and >= 0"),
-    (lambda: ls.noisy_predictions(ls.make_system(5), 2, ("full",), (np.nan,), (0,)), "noise_strength must be finite"),
-    (lambda: ls.noisy_predictions(ls.make_system(5), 2, "full", (0.1,), (0,)), "noise_types must be a sequence"),
+    (lambda: noise_models.noisy_predictions(ls.make_system(5), 2, ("full",), (-0.1,), (0,)), "noise_strength must be finite and >= 0"),
+    (lambda: noise_models.noisy_predictions(ls.make_system(5), 2, ("full",), (np.nan,), (0,)), "noise_strength must be finite"),
+    (lambda: noise_models.noisy_predictions(ls.make_system(5), 2, "full", (0.1,), (0,)), "noise_types must be a sequence"),
     (lambda: ls.Predictions(base=np.full((5, 26), np.inf), k=2, layout=ls.Layout(2, 2)), "base must be finite"),
     (lambda: ls.Predictions(base=np.zeros((5, 20)), k=2, layout=ls.Layout(2, 2)), r"base must have shape \[..., T, 26\]"),
     (lambda: ls.Predictions(base=np.zeros((5, 26)), k=2, layout=ls.Layout(2, 2), errors=np.zeros((5, 3, 26))),
@@ -224,7 +225,7 @@ def test_clip_of_a_column_range_clips_exactly_the_diagonal_entries_inside_it(n, 
     for start in range(layout.size + 1):
         for stop in range(start, layout.size + 1):
             z = np.zeros((1, layout.size))
-            ls._clip(z, layout, slice(start, stop))
+            ls.clip(z, layout, slice(start, stop))
             expected = np.zeros(layout.size)
             expected[diagonal[(diagonal >= start) & (diagonal < stop)]] = ls.CLIP_MIN
             assert np.array_equal(z[0], expected), (start, stop)

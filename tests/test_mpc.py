@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import ltv_system as ls
+from predictions import noise_models
 import mpc
 
 SPEC_REGRETS = {10: 35.7785, 20: 2.1869, 30: 0.2684, 40: 0.0401, 50: 0.003524, 60: 0.0004116,
@@ -31,21 +32,21 @@ def test_opt_cost_is_the_published_value(opt):
 @pytest.mark.parametrize("noise_type", ["none", "disturbance", "full"])
 def test_no_prediction_error_regrets_match_spec(system, opt, noise_type):
     for k, expected in SPEC_REGRETS.items():
-        m = _metrics(system, opt, ls.noisy_predictions(system, k, (noise_type,), (0.0,), (200,)))
+        m = _metrics(system, opt, noise_models.noisy_predictions(system, k, (noise_type,), (0.0,), (200,)))
         assert m["regret"].item() == pytest.approx(expected, rel=5e-4 if expected > 1e-3 else 1.5e-3)
         assert m["regret"].item() == pytest.approx(m["regret_published"].item(), abs=1e-12)
-    m = _metrics(system, opt, ls.noisy_predictions(system, 100, (noise_type,), (0.0,), (200,)))
+    m = _metrics(system, opt, noise_models.noisy_predictions(system, 100, (noise_type,), (0.0,), (200,)))
     assert abs(m["regret"].item()) < 1e-9
 
 
 def test_spec_regrets_to_four_significant_digits(system, opt):
     for k, expected in SPEC_REGRETS.items():
-        got = _metrics(system, opt, ls.noisy_predictions(system, k, ("none",), (0.0,), (200,)))["regret"].item()
+        got = _metrics(system, opt, noise_models.noisy_predictions(system, k, ("none",), (0.0,), (200,)))["regret"].item()
         assert f"{got:.4g}" == f"{expected:.4g}"
 
 
 def test_published_accounting_at_eps_01_k_50(system, opt):
-    m = _metrics(system, opt, ls.noisy_predictions(system, 50, ("disturbance",), (0.1,), range(200, 205)))
+    m = _metrics(system, opt, noise_models.noisy_predictions(system, 50, ("disturbance",), (0.1,), range(200, 205)))
     assert m["regret_published"].mean() == pytest.approx(0.0964, abs=5e-5)  # docs/spec.md
     assert m["regret_published"].std() == pytest.approx(0.0146, abs=5e-5)
     assert m["regret"].mean() == pytest.approx(0.1082, abs=5e-5)
@@ -62,15 +63,15 @@ def test_regret_is_nonnegative_and_zero_with_full_horizon_and_no_error(variant):
     system = ls.make_system(40, 101, variant)
     opt = mpc.solve_opt(system)
     for k in (1, 4, 20, 40):
-        m = _metrics(system, opt, ls.noisy_predictions(system, k, ("disturbance", "full"), (0.0, 0.05, 0.5), (7, 8)))
+        m = _metrics(system, opt, noise_models.noisy_predictions(system, k, ("disturbance", "full"), (0.0, 0.05, 0.5), (7, 8)))
         finite = ~m["diverged"]
         assert np.all(m["regret"][finite] >= -1e-9)
-    m = _metrics(system, opt, ls.noisy_predictions(system, 40, ("none",), (0.0,), (0,)))
+    m = _metrics(system, opt, noise_models.noisy_predictions(system, 40, ("none",), (0.0,), (0,)))
     assert abs(m["regret"].item()) < 1e-9 and m["per_step_error"].item() < 1e-9
 
 
 def test_per_step_errors_follow_their_definitions(system, opt):
-    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 10, ("full",), (0.05,), (200,)))
+    rollout = mpc.run_mpc(system, noise_models.noisy_predictions(system, 10, ("full",), (0.05,), (200,)))
     m = mpc.evaluate(system, opt, rollout)
     x, u = rollout.x[0, 0, 0], rollout.u[0, 0, 0]
     clairvoyant = np.array([-opt.K[t] @ x[t] - opt.kff[t] for t in range(100)])
@@ -92,7 +93,7 @@ def test_opt_equals_cvxpy_full_horizon_solution(system, opt):
 ])
 def test_riccati_equals_cvxpy(T, k, noise_types, eps):
     system = ls.make_system(T, 100)
-    predictions = ls.noisy_predictions(system, k, noise_types, eps, (200,))
+    predictions = noise_models.noisy_predictions(system, k, noise_types, eps, (200,))
     fast = mpc.run_mpc(system, predictions, "riccati")
     slow = mpc.run_mpc(system, predictions, "cvxpy")
     assert np.abs(fast.u - slow.u).max() <= 1e-6
@@ -101,7 +102,7 @@ def test_riccati_equals_cvxpy(T, k, noise_types, eps):
 
 def test_paper_text_variant_riccati_equals_cvxpy():
     system = ls.make_system(20, 100, "paper-text")
-    predictions = ls.noisy_predictions(system, 5, ("full",), (0.1,), (200,))
+    predictions = noise_models.noisy_predictions(system, 5, ("full",), (0.1,), (200,))
     assert np.abs(mpc.run_mpc(system, predictions).u - mpc.run_mpc(system, predictions, "cvxpy").u).max() <= 1e-6
 
 
@@ -114,7 +115,7 @@ def test_divergence_is_flagged_not_raised(system, opt):
 
 
 def test_large_cost_counts_as_diverged(system, opt):
-    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 10, ("none",), (0.0,), (0,)))
+    rollout = mpc.run_mpc(system, noise_models.noisy_predictions(system, 10, ("none",), (0.0,), (0,)))
     big = mpc.Rollout(x=rollout.x * 1e4, u=rollout.u, terminal_published=rollout.terminal_published)
     assert mpc.evaluate(system, opt, big)["diverged"].item()
 
@@ -133,7 +134,7 @@ def test_cvxpy_backend_records_failed_solves_not_crash():
 def test_solves_taken_in_blocks_give_the_same_episodes(monkeypatch, T, k, terminal_cost):
     """Bounded memory (ltv_system.BLOCK_BYTES) changes nothing: the same gains, inputs, terminal terms."""
     system = ls.make_system(T, 100)
-    predictions = ls.noisy_predictions(system, k, ("disturbance", "full"), (0.0, 0.1, 1.0), (200, 201))
+    predictions = noise_models.noisy_predictions(system, k, ("disturbance", "full"), (0.0, 0.1, 1.0), (200, 201))
     whole = mpc.run_mpc(system, predictions, terminal_cost=terminal_cost)
     width = predictions.errors.columns.stop - predictions.errors.columns.start  # the span of drawn columns
     for solves_per_block in (1, 3):
@@ -145,11 +146,11 @@ def test_solves_taken_in_blocks_give_the_same_episodes(monkeypatch, T, k, termin
 
 
 def test_bad_input_raises_naming_the_parameter(system):
-    predictions = ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
+    predictions = noise_models.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
     with pytest.raises(ValueError, match="backend must be one of"):
         mpc.run_mpc(system, predictions, "osqp")
     with pytest.raises(ValueError, match="predictions are for T=20 steps, the system has T=100"):
-        mpc.run_mpc(system, ls.noisy_predictions(ls.make_system(20), 5, ("none",), (0.0,), (0,)))
+        mpc.run_mpc(system, noise_models.noisy_predictions(ls.make_system(20), 5, ("none",), (0.0,), (0,)))
 
 
 # --- terminal costs ---------------------------------------------------------------------------
@@ -162,7 +163,7 @@ def test_oracle_terminal_cost_without_error_equals_opt_for_every_k(variant):
     system = ls.make_system(60, 100, variant)
     opt = mpc.solve_opt(system)
     for k in (1, 2, 5, 17, 30, 59, 60):
-        rollout = mpc.run_mpc(system, ls.noisy_predictions(system, k, ("none",), (0.0,), (0,)), terminal_cost="oracle")
+        rollout = mpc.run_mpc(system, noise_models.noisy_predictions(system, k, ("none",), (0.0,), (0,)), terminal_cost="oracle")
         m = mpc.evaluate(system, opt, rollout)
         assert abs(m["regret"].item()) < 1e-9
         np.testing.assert_allclose(rollout.u[0, 0, 0], opt.u, rtol=0, atol=1e-9)
@@ -170,7 +171,7 @@ def test_oracle_terminal_cost_without_error_equals_opt_for_every_k(variant):
 
 def test_last_step_is_the_terminal_offset_of_every_window():
     system = ls.make_system(12)
-    p = ls.noisy_predictions(system, 5, ("full",), (0.3,), (1,))
+    p = noise_models.noisy_predictions(system, 5, ("full",), (0.3,), (1,))
     dense, last = p.dense(), p.last_step()
     for field in ls.FIELDS:
         for t in range(12):
@@ -180,7 +181,7 @@ def test_last_step_is_the_terminal_offset_of_every_window():
 @pytest.mark.parametrize("terminal_cost", ["zero", "dare", "oracle"])
 def test_riccati_equals_cvxpy_for_every_terminal_cost(terminal_cost):
     system = ls.make_system(20, 100)
-    predictions = ls.noisy_predictions(system, 6, ("disturbance", "full"), (0.1,), (200,))
+    predictions = noise_models.noisy_predictions(system, 6, ("disturbance", "full"), (0.1,), (200,))
     fast = mpc.run_mpc(system, predictions, "riccati", terminal_cost=terminal_cost)
     slow = mpc.run_mpc(system, predictions, "cvxpy", terminal_cost=terminal_cost)
     assert np.abs(fast.u - slow.u).max() <= 1e-6
@@ -188,7 +189,7 @@ def test_riccati_equals_cvxpy_for_every_terminal_cost(terminal_cost):
 
 def test_dare_terminal_value_solves_the_riccati_equation():
     system = ls.make_system(15)
-    predictions = ls.noisy_predictions(system, 4, ("full",), (0.05,), (3,))
+    predictions = noise_models.noisy_predictions(system, 4, ("full",), (0.05,), (3,))
     P, p = mpc.terminal_values(predictions, system.variant, "dare")
     d = predictions.last_step()
     A, B, _ = ls.discretize(d["A"], d["B"], d["w"], system.variant)
@@ -200,7 +201,7 @@ def test_dare_terminal_value_solves_the_riccati_equation():
 
 def test_unknown_terminal_cost_is_refused(system):
     with pytest.raises(ValueError, match="terminal_cost must be one of"):
-        mpc.run_mpc(system, ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,)), terminal_cost="lqr")
+        mpc.run_mpc(system, noise_models.noisy_predictions(system, 5, ("none",), (0.0,), (0,)), terminal_cost="lqr")
 
 
 # --- the constrained system (box bounds, CVXPY backends) --------------------------------------
@@ -208,13 +209,13 @@ def test_unknown_terminal_cost_is_refused(system):
 
 def test_dpp_backend_without_bounds_equals_riccati():
     system = ls.make_system(30, 100)
-    predictions = ls.noisy_predictions(system, 8, ("disturbance", "full"), (0.1,), (200,))
+    predictions = noise_models.noisy_predictions(system, 8, ("disturbance", "full"), (0.1,), (200,))
     assert np.abs(mpc.run_mpc(system, predictions, "dpp").u - mpc.run_mpc(system, predictions).u).max() <= 1e-6
 
 
 def test_bounded_inputs_are_respected_and_both_cvxpy_backends_agree():
     system = ls.make_system(30, 100)
-    predictions = ls.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.2), (200,))
+    predictions = noise_models.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.2), (200,))
     dpp = mpc.run_mpc(system, predictions, "dpp", u_max=0.4)
     rebuilt = mpc.run_mpc(system, predictions, "cvxpy", u_max=0.4)
     assert np.abs(dpp.u).max() <= 0.4 + 1e-7
@@ -231,7 +232,7 @@ def test_infeasible_state_box_is_recorded_not_raised():
     system = ls.make_system(10, 100)
     opt = mpc.solve_opt(system, u_max=0.01, x_max=1e-4)  # |Bd u| cannot cancel the disturbance
     assert opt.status == "infeasible" and np.isnan(opt.cost)
-    rollout = mpc.run_mpc(system, ls.noisy_predictions(system, 3, ("none",), (0.0,), (0,)), "dpp",
+    rollout = mpc.run_mpc(system, noise_models.noisy_predictions(system, 3, ("none",), (0.0,), (0,)), "dpp",
                           u_max=0.01, x_max=1e-4)
     assert rollout.failed_solves.item() == 10 and np.all(rollout.u == 0.0)
     m = mpc.evaluate(system, opt, rollout)
@@ -239,7 +240,7 @@ def test_infeasible_state_box_is_recorded_not_raised():
 
 
 def test_bounds_are_refused_by_the_riccati_backend(system):
-    predictions = ls.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
+    predictions = noise_models.noisy_predictions(system, 5, ("none",), (0.0,), (0,))
     with pytest.raises(ValueError, match="riccati backend solves unconstrained problems only"):
         mpc.run_mpc(system, predictions, u_max=0.5)
     with pytest.raises(ValueError, match="u_max must be > 0"):
@@ -267,7 +268,7 @@ def test_riccati_equals_cvxpy_on_random_problems_of_any_dimension():
         n, m, T = int(rng.integers(1, 7)), int(rng.integers(1, 5)), int(rng.integers(2, 6))
         system = _random_system(rng, T, n, m)
         k = int(rng.integers(1, T + 1))
-        predictions = ls.noisy_predictions(system, k, ("disturbance",), (0.3,), (trial,))
+        predictions = noise_models.noisy_predictions(system, k, ("disturbance",), (0.3,), (trial,))
         fast = mpc.run_mpc(system, predictions)
         slow = mpc.run_mpc(system, predictions, "cvxpy")
         assert fast.u.shape == (1, 1, 1, T, m)
@@ -280,7 +281,7 @@ def test_riccati_equals_cvxpy_on_random_problems_of_any_dimension():
 @pytest.mark.parametrize("n, m", [(1, 1), (3, 2), (5, 4)])
 def test_dpp_with_dense_costs_equals_riccati_for_every_terminal_cost(n, m):
     system = _random_system(np.random.default_rng(n + 10 * m), 6, n, m)
-    predictions = ls.noisy_predictions(system, 3, ("disturbance",), (0.2,), (1,))
+    predictions = noise_models.noisy_predictions(system, 3, ("disturbance",), (0.2,), (1,))
     assert mpc.is_diagonal(system.Q) == (n == 1)  # dense costs take the factored form of the DPP problem
     for terminal_cost in ("myopic", "zero", "dare"):
         fast = mpc.run_mpc(system, predictions, terminal_cost=terminal_cost)

@@ -11,6 +11,7 @@ import torch
 
 from harness import config, store
 import ltv_system as ls
+from predictions import noise_models
 import mpc
 import nn_prediction as nnp
 
@@ -60,7 +61,7 @@ def test_network_with_the_true_data_gives_the_true_data_regret():
     for k in (10, 40, 100):
         predictions = ls.Predictions(base=ls.from_packed(outputs), k=k, layout=system.layout)
         from_network = mpc.evaluate(system, opt, mpc.run_mpc(system, predictions))
-        from_truth = mpc.evaluate(system, opt, mpc.run_mpc(system, ls.noisy_predictions(system, k, ("none",), (0.0,), (0,))))
+        from_truth = mpc.evaluate(system, opt, mpc.run_mpc(system, noise_models.noisy_predictions(system, k, ("none",), (0.0,), (0,))))
         assert from_network["regret"].item() == pytest.approx(from_truth["regret"].item(), rel=1e-9, abs=1e-9)
 
 

@@ -5,15 +5,14 @@ import pandas as pd
 import pytest
 
 import ltv_system as ls
+from predictions import noise_models
 import mpc
-import nonlinear_system as nl
-
-
+from dynamics import nonlinear_system as nl
 def test_gamma_zero_is_the_ltv_system_and_its_solver_equals_riccati():
     system = ls.make_system(25, 100)
     x, u = np.array([0.3, -0.4]), np.array([0.2, 0.1])
     np.testing.assert_array_equal(nl.step(system, 0.0, 4, x, u), ls.step(system, 4, x, u))
-    predictions = ls.noisy_predictions(system, 6, ("disturbance", "full"), (0.0, 0.1), (200,))
+    predictions = noise_models.noisy_predictions(system, 6, ("disturbance", "full"), (0.0, 0.1), (200,))
     rollout = nl.run_nmpc(system, 0.0, predictions, gamma_hat=0.0)  # the LTV data errors, gamma predicted exactly
     assert np.abs(rollout.u - mpc.run_mpc(system, predictions).u).max() <= 1e-5
     # With errors on the predicted gamma the nonlinear controller differs, as it should.
@@ -40,7 +39,7 @@ def test_gamma_errors_only_in_the_full_setting_and_leave_ltv_draws_alone():
 
 def test_regret_is_nonnegative_and_bounds_hold():
     system = ls.make_system(20, 100)
-    predictions = ls.noisy_predictions(system, 5, ("full",), (0.0, 0.1), (200, 201))
+    predictions = noise_models.noisy_predictions(system, 5, ("full",), (0.0, 0.1), (200, 201))
     gamma_hat = nl.predicted_gamma(1.0, 20, 5, ("full",), (0.0, 0.1), (200, 201))
     opt = nl.solve_opt(system, 1.0, u_max=0.5)
     rollout = nl.run_nmpc(system, 1.0, predictions, gamma_hat, u_max=0.5)
@@ -89,7 +88,7 @@ def test_the_ipopt_window_of_any_dimension_equals_riccati_without_the_nonlineari
                           R=np.broadcast_to(np.diag(rng.uniform(0.5, 2, m)), (T, m, m)),
                           xbar=rng.normal(size=(T + 1, n)), A=0.5 * rng.normal(size=(T, n, n)),
                           B=rng.normal(size=(T, n, m)), w=rng.normal(size=(T, n)), variant="published", system_seed=0)
-    predictions = ls.noisy_predictions(system, 4, ("disturbance",), (0.2,), (3,))
+    predictions = noise_models.noisy_predictions(system, 4, ("disturbance",), (0.2,), (3,))
     rollout = nl.run_nmpc(system, 0.0, predictions, 0.0, nonlinearity=nonlinearity)
     assert rollout.u.shape == (1, 1, 1, T, m) and np.all(rollout.failed_solves == 0)
     assert np.abs(rollout.u - mpc.run_mpc(system, predictions).u).max() <= 1e-5

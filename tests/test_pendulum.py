@@ -5,11 +5,10 @@ import pandas as pd
 import pytest
 
 import ltv_system as ls
+from predictions import noise_models
 import mpc
-import nonlinear_system as nl
-import pendulum
-
-
+from dynamics import nonlinear_system as nl
+from dynamics import pendulum
 def physical_step(t, x, u, d, mass=2.0, l0=0.7, g=9.81):
     """One forward-Euler step of theta'' = -(g/l) sin theta - (2 l'/l + beta/(m l^2)) theta' + tau/(m l^2) + d,
     written in SI units for a pendulum of nominal length l0 and mass ``mass``, and returned in the
@@ -41,10 +40,10 @@ def test_step_is_the_physical_pendulum():
 
 def test_errors_only_on_the_pendulum_parameters():
     system = pendulum.make_system(30, 100)
-    predictions = pendulum.noisy_predictions(system, 5, ("disturbance", "full"), (0.5,), (200,))
+    predictions = noise_models.noisy_predictions(system, 5, ("disturbance", "full"), (0.5,), (200,), pendulum.DRAW_ENTRIES)
     layout = system.layout
     dense = layout.flatten(predictions.dense())  # [2, 1, 1, 30, 5, 21]
-    exact = layout.flatten(ls.noisy_predictions(system, 5, ("none",), (0.0,), (200,)).dense())
+    exact = layout.flatten(noise_models.noisy_predictions(system, 5, ("none",), (0.0,), (200,)).dense())
     changed = np.nanmax(np.abs(dense - exact), axis=(1, 2, 3, 4))
     for noise_type, row in zip(("disturbance", "full"), changed):
         perturbed = set(np.flatnonzero(row > 0))
@@ -58,7 +57,7 @@ def test_errors_only_on_the_pendulum_parameters():
 
 def test_without_gravity_the_nonlinear_solver_equals_riccati_on_the_pendulum_data():
     system = pendulum.make_system(30, 100)
-    predictions = pendulum.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.1), (200,))
+    predictions = noise_models.noisy_predictions(system, 8, ("disturbance", "full"), (0.0, 0.1), (200,), pendulum.DRAW_ENTRIES)
     rollout = nl.run_nmpc(system, 0.0, predictions, 0.0, nonlinearity="pendulum")
     assert np.abs(rollout.u - mpc.run_mpc(system, predictions).u).max() <= 1e-5
     opt = nl.solve_opt(system, 0.0, nonlinearity="pendulum")
@@ -68,7 +67,7 @@ def test_without_gravity_the_nonlinear_solver_equals_riccati_on_the_pendulum_dat
 def test_online_mpc_applies_the_torque_respects_the_bound_and_has_nonnegative_regret():
     system = pendulum.make_system(30, 100)
     noise = (("disturbance", "full"), (0.0, 0.1), (200, 201))
-    predictions = pendulum.noisy_predictions(system, 6, *noise)
+    predictions = noise_models.noisy_predictions(system, 6, *noise, pendulum.DRAW_ENTRIES)
     gravity_hat = pendulum.predicted_gravity(30, 6, *noise)
     for u_max in (np.inf, 0.5):
         opt = pendulum.solve_opt(system, u_max)

@@ -12,8 +12,7 @@ import pytest
 
 import ltv_system as ls
 import mpc
-import perturbation_analysis as pa
-
+from metrics import perturbation_analysis as pa
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -25,6 +25,7 @@ Step 3. ``regret / (sqrt(cost(OPT) sum_t e_t^2) + sum_t e_t^2)``, the constant t
 import numpy as np
 
 import ltv_system
+from predictions import noise_models
 import mpc
 from mpc import riccati_step
 
@@ -191,7 +192,7 @@ def step2_ratios(system, opt, k, noise_strengths, seeds, q2_w):
     ``q2_w`` is the worst-case response (length >= k). The bound is
     ``sum_tau q2_w(tau) rho_{t,tau} + truncation_t(k)`` with ``rho`` the drawn disturbance errors.
     """
-    predictions = ltv_system.noisy_predictions(system, k, ("disturbance",), noise_strengths, seeds)
+    predictions = noise_models.noisy_predictions(system, k, ("disturbance",), noise_strengths, seeds)
     rollout = mpc.run_mpc(system, predictions)
     x, u = rollout.x[0], rollout.u[0]  # [E, S, T(+1), n]
     e = np.linalg.norm(u - (-(opt.K @ x[..., :-1, :, None])[..., 0] - opt.kff), axis=-1)

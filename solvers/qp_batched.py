@@ -53,8 +53,7 @@ import numpy as np
 from tqdm import tqdm
 
 import ltv_system
-import qp_kernels
-
+from solvers import qp_kernels
 TOLERANCE = 1e-10  # optimal: mean complementarity and slack residuals below this
 STEP_TOLERANCE = 1e-9  # optimal: the last Newton step of the inputs below this
 STALL_STEP = 1e-7  # optimal too: at the floor, a step that does not shrink and is below this (rounding noise)

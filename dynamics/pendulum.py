@@ -35,8 +35,7 @@ known exactly.
 import numpy as np
 
 import ltv_system
-import nonlinear_system
-
+from dynamics import nonlinear_system
 NONLINEARITY = "pendulum"
 DAMPING = 0.2  # c = beta / (m l_0^2 omega_0)
 LENGTH_SWING = 0.3  # lambda = l / l_0 swings by this share around 1
@@ -81,11 +80,6 @@ def make_system(T, system_seed=100):
 def gravity(T):
     """The gravity coefficient ``gamma_t = -1 / lambda_t`` of steps ``0..T-1``."""
     return -1.0 / length(np.arange(T) * ltv_system.DT)[0]
-
-
-def noisy_predictions(system, k, noise_types, noise_strengths, seeds, noise_model="iid"):
-    """``ltv_system.noisy_predictions`` with the pendulum's perturbed entries."""
-    return ltv_system.noisy_predictions(system, k, noise_types, noise_strengths, seeds, DRAW_ENTRIES, noise_model)
 
 
 def predicted_gravity(T, k, noise_types, noise_strengths, seeds):

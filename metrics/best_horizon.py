@@ -31,8 +31,7 @@ import numpy as np
 import pandas as pd
 
 import mpc
-import perturbation_analysis as pa
-
+from metrics import perturbation_analysis as pa
 M2 = (np.sqrt(2.0) + np.log1p(np.sqrt(2.0))) / 3.0  # E ||U|| for U uniform on [-1, 1]^2: 0.7652
 MATRIX_ENTRIES = 10  # Q, R and B diagonals and A: the matrix entries the "full" setting perturbs
 KEYS = ["episode_length", "noise_type", "noise_strength"]

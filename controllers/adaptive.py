@@ -782,7 +782,7 @@ def gains_metrics(system, opt, K, kff):
     above ``mpc.DIVERGENCE_FACTOR`` times OPT's.
     """
     with np.errstate(over="ignore", invalid="ignore"):
-        x, u = mpc._rollout_gains(system, K, kff)
+        x, u = mpc.rollout_gains(system, K, kff)
         cost = ltv_system.trajectory_cost(system, x, u)
         diverged = ~np.isfinite(cost) | (cost > mpc.DIVERGENCE_FACTOR * opt.cost)
         return {"cost": cost, "regret": cost - opt.cost, "diverged": diverged}
@@ -818,7 +818,7 @@ def bootstrap_horizons(base, system, horizons, K, kff, refit=None, surrogates=No
     surrogates = BOOTSTRAP_SURROGATES if surrogates is None else surrogates
     seed = BOOTSTRAP_SEED if seed is None else seed
     layout, T = system.layout, system.T
-    prediction = ltv_system._clip(np.array(base, dtype=float), layout)
+    prediction = ltv_system.clip(np.array(base, dtype=float), layout)
     errors = prediction - ltv_system.step_data(system)  # row tau is read only once tau < t
     horizons = np.asarray(horizons)
     choice = np.full(T, horizons.max())
@@ -827,7 +827,7 @@ def bootstrap_horizons(base, system, horizons, K, kff, refit=None, surrogates=No
         shifts = np.random.default_rng((seed, t)).integers(0, t, surrogates)
         regret = np.zeros(len(horizons))
         for s in shifts:
-            truth = ltv_system._clip(prediction - errors[(steps + s) % t], layout)
+            truth = ltv_system.clip(prediction - errors[(steps + s) % t], layout)
             surrogate = ltv_system.from_step_data(truth, layout, system.variant, system.system_seed)
             regret += gains_regret(surrogate, mpc.solve_opt(surrogate), K, kff)
         choice[t:] = horizons[np.argmin(regret)] if np.isfinite(regret).any() else horizons.min()

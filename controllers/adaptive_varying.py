@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-import adaptive
+from controllers import adaptive
 import ltv_system
 import mpc
 
@@ -153,7 +153,7 @@ class Episode:
 
     def closed_loop(self, kff):
         """States ``[T + 1, n]`` and inputs ``[T, m]`` of ``u_t = -K_t x_t - kff_t`` (the longest window's K)."""
-        return mpc._rollout_gains(self.system, self.window.K, kff)
+        return mpc.rollout_gains(self.system, self.window.K, kff)
 
 
 class Baps:

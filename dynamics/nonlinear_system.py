@@ -35,7 +35,7 @@ import numpy as np
 
 import ltv_system
 import mpc
-import qp_batched
+from solvers import qp_batched
 from ltv_system import discretize
 
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8}
@@ -120,10 +120,10 @@ def gamma_errors(T, k, seed):
 
 def predicted_gamma(gamma, T, k, noise_types, noise_strengths, seeds):
     """Predicted gamma of every solve and step, ``[N, E, S, T, k]``, the batch of
-    ``ltv_system.noisy_predictions``: entry ``[..., t, j]`` is the gamma of step ``t + j`` (the last
+    ``noise_models.noisy_predictions``: entry ``[..., t, j]`` is the gamma of step ``t + j`` (the last
     step's where ``t + j >= T``), with errors for the "full" setting, exact otherwise; ``k = 0``: the
     exact gamma of the current step, ``[N, E, S, T, 1]``."""
-    if k == 0:  # no predictions: the window of the current step alone (ltv_system.noisy_predictions)
+    if k == 0:  # no predictions: the window of the current step alone (noise_models.noisy_predictions)
         return predicted_gamma(gamma, T, 1, ("none",) * len(noise_types), noise_strengths, seeds)
     eps = ltv_system.check_noise_strength(noise_strengths).reshape(1, -1, 1, 1, 1)
     full = np.array([noise_type == "full" for noise_type in noise_types], dtype=float).reshape(-1, 1, 1, 1, 1)

@@ -217,3 +217,28 @@ def draws(noise_model, system, k, noise_types, seeds, draw_entries=None):
     check(noise_model, noise_types)
     model, parameter = parse(noise_model)
     return model.draws(system, k, noise_types, seeds, draw_entries, parameter)
+
+
+def noisy_predictions(system, k, noise_types, noise_strengths, seeds, draw_entries=None, noise_model="iid"):
+    """Predictions of the error models, batch shape ``[N, E, S]``.
+
+    Entry ``[i, e, s]`` is the episode of noise type ``noise_types[i]`` and strength
+    ``noise_strengths[e]`` with noise seed ``seeds[s]``. The unit draws depend on the type and
+    seed only, so all strengths share them; they are drawn a block of solves at a time.
+    ``noise_model``: how the errors depend on the lookahead and on time (:data:`REGISTRY`; "iid",
+    the published ``ltv_system.ErrorDraws``, is the default). ``draw_entries``: see
+    ``ltv_system.prediction_errors``. Horizon ``k = 0`` (no predictions) is the window of the
+    current step alone with the disturbance unknown (predicted 0) and no errors: with the "dare"
+    terminal cost, the LQR law.
+    """
+    if isinstance(noise_types, str):
+        raise ValueError(f"noise_types must be a sequence of names, got the string {noise_types!r}")
+    eps = ltv_system.check_noise_strength(noise_strengths).reshape(-1, 1)
+    noise_types = tuple(noise_types)
+    base = ltv_system.step_data(system)
+    if k == 0:
+        base[:, system.layout.slices["w"]] = 0.0
+        shape = (len(noise_types), len(eps), len(seeds))
+        return ltv_system.Predictions(base=np.broadcast_to(base, shape + base.shape), k=1, layout=system.layout)
+    errors = draws(noise_model, system, k, noise_types, tuple(int(s) for s in seeds), draw_entries)
+    return ltv_system.Predictions(base=base, k=k, layout=system.layout, errors=errors, scale=eps)
