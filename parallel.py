@@ -10,9 +10,11 @@ Every run script that sweeps declares two settings that choose where its chunks 
   riccati); 1 for the Riccati backend, whose chunks take milliseconds (starting processes would
   cost more than it saves).
 - ``SCHEDULER = "tcp://host:port"``: on the workers of a running Dask scheduler (``dask scheduler``
-  and ``dask worker``, or dask-jobqueue on Slurm). WORKERS must then be 0: the size of a running
-  cluster is that of the workers it was given. The workers need this repository on their
-  ``sys.path`` (``PYTHONPATH=<repository> dask worker tcp://...``) and the same packages.
+  and ``dask worker`` started from any folder, or dask-jobqueue on Slurm). WORKERS must then be 0:
+  the size of a running cluster is that of the workers it was given. Scheduler and workers need the
+  packages of requirements.txt, not this repository: its Python files are sent to the workers as
+  the client connects, and the tasks reach the scheduler in a form it reads without them
+  (remote.py). A probe task checks that before any work.
 
 A chunk is computed by a module-level function of the run script, ``compute(s, argument)`` or,
 with a bar over solves, ``compute(s, argument, progress)``, that returns ``(table, arrays)``: the
@@ -25,7 +27,6 @@ a running scheduler, worker deaths count against its own ``distributed.scheduler
 Worker processes run one BLAS/OpenMP thread each (WORKER_ENV), so N workers use N cores.
 """
 
-import importlib
 import logging
 import os
 import signal
@@ -33,14 +34,19 @@ import sys
 import uuid
 from pathlib import Path
 
+import cloudpickle
 from tqdm import tqdm
 
 import experiment
+import remote
 
 RETRIES = 3  # a chunk whose worker dies, or that raises, is computed again up to this many times
 CONNECT_TIMEOUT = 5  # seconds to reach a SCHEDULER before it is refused as unreachable
+PROBE_TIMEOUT = 120  # seconds for the probe task on an idle worker, which imports the repository's modules first
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}  # one core a worker
-ROOT = Path(__file__).resolve().parent  # the repository: remote workers need it on their sys.path
+ROOT = Path(__file__).resolve().parent  # the repository, whose Python files the workers of a SCHEDULER are sent
+
+cloudpickle.register_pickle_by_value(remote)  # what scheduler and workers run before they have the repository
 
 
 def check(s):
@@ -72,10 +78,45 @@ def dask_setup(worker):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def importable():
-    """True, on a worker that can import the repository's modules (unpickling this function needs them)."""
-    importlib.import_module("experiment")
+def importable(s):
+    """True, on a worker that imports the repository's modules and the run's SYSTEM: the probe of a SCHEDULER."""
+    experiment.system_module(s)
     return True
+
+
+def repository_files(root=ROOT):
+    """The Python files that the workers of a SCHEDULER are sent: path relative to ``root`` -> bytes.
+
+    The top-level modules and every package (a folder with ``__init__.py``: systems, examples; not
+    tests), so that a system module put into the repository goes with them.
+    """
+    paths = sorted(root.glob("*.py"))
+    for package in sorted(init.parent for init in root.glob("*/__init__.py")):
+        paths += sorted(path for path in package.rglob("*.py") if "__pycache__" not in path.parts)
+    return {path.relative_to(root).as_posix(): path.read_bytes() for path in paths}
+
+
+class _Run:
+    """``remote.run`` as the function of a task, pickled by value whatever pickler Dask uses.
+
+    Dask pickles a graph with the standard pickle first, which ignores cloudpickle's by-value
+    registry and would name ``remote.run``, a module the scheduler cannot import: this object
+    reduces to cloudpickle's pickle of the function's code, which the scheduler loads as the
+    function itself. Calling it (Dask accepts only callables) calls the function.
+    """
+
+    def __call__(self, *arguments):
+        return remote.run(*arguments)
+
+    def __reduce__(self):
+        return cloudpickle.loads, (cloudpickle.dumps(remote.run),)
+
+
+def _task(code, function, arguments):
+    """What to submit for ``function(*arguments)`` (a function and its arguments): itself, or ``remote.run`` of it."""
+    if code is None:
+        return function, *arguments
+    return _Run(), code.fingerprint, code.names, cloudpickle.dumps((function, arguments))
 
 
 class Cluster:
@@ -88,6 +129,7 @@ class Cluster:
     def __init__(self, s):
         self.s = s
         self.client = None
+        self.code = None  # the remote.Code sent to the workers of a SCHEDULER; None on a local cluster
         self._local = None
 
     def run(self, sweep, compute, chunks, solves=None, desc="chunks", slow=True):
@@ -132,8 +174,8 @@ class Cluster:
         run = Path(sweep.script).stem
         # Submitted last first: in the grid and curve sweeps the later chunks are the longer ones (larger
         # k or T), and starting the longest first shortens the tail in which workers wait for the last one.
-        futures = {self.client.submit(compute, self.s, chunks[key], *arguments, key=f"{run}-{key}-{uuid.uuid4().hex[:8]}",
-                                      retries=RETRIES, pure=False): key
+        futures = {self.client.submit(*_task(self.code, compute, (self.s, chunks[key], *arguments)),
+                                      key=f"{run}-{key}-{uuid.uuid4().hex[:8]}", retries=RETRIES, pure=False): key
                    for key in reversed(pending)}
         total = sum(solves[key] for key in pending) if solves else len(pending)
         with tqdm(total=total, desc=f"{desc} on {n_workers} workers", unit="solve" if solves else "chunk") as bar:
@@ -173,10 +215,17 @@ class Cluster:
         return False
 
 
-def _connect(address):
-    """A client of the scheduler at ``address`` whose workers import this repository, or a ConfigError."""
+def _connect(s):
+    """A client of the SCHEDULER and the remote.Code its workers were sent, once a probe task ran; or a ConfigError.
+
+    The probe travels as every chunk does (the scheduler reads the graph, a worker unpickles it with
+    the code sent): a scheduler that cannot read it says so at once, and a worker that cannot import
+    the repository's modules or the SYSTEM raises. A probe still waiting after the timeout waits
+    for a free worker (or the first one): the scheduler accepted it, and the chunks will wait too.
+    """
     from distributed import Client
 
+    address = s["SCHEDULER"]
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT)
     except Exception as error:  # refused, timed out, or not an address: all the user's input
@@ -184,22 +233,30 @@ def _connect(address):
         raise experiment.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
                                      f"{CONNECT_TIMEOUT} s ({why}); start one with `dask scheduler`, or give "
                                      "--scheduler= to run without one") from None
+    code = remote.Code(repository_files())
     try:
-        client.run(importable)
+        client.register_plugin(code, name=code.name)  # to every worker now connected and every one that connects
+        probe = client.submit(*_task(code, importable, (s,)), key=f"probe-{uuid.uuid4().hex[:8]}", pure=False,
+                              priority=1)
+        try:
+            probe.result(timeout=PROBE_TIMEOUT if client.scheduler_info()["workers"] else CONNECT_TIMEOUT)
+        except TimeoutError:
+            probe.cancel()
     except Exception as error:
         client.close()
-        why = f"{type(error).__name__}: {' '.join(str(error).split())[:120]}"
-        raise experiment.ConfigError(f"SCHEDULER: the workers of {address} cannot import this repository's modules "
-                                     f"({why}); start them with PYTHONPATH={ROOT} dask worker {address}") from None
-    return client
+        why = f"{type(error).__name__}: {' '.join(str(error).split())[:160]}"
+        raise experiment.ConfigError(f"SCHEDULER: a probe task failed on the cluster of {address} ({why}); start its "
+                                     "scheduler and workers with the packages of this repository's requirements.txt "
+                                     f"(pip install -r {ROOT / 'requirements.txt'})") from None
+    return client, code
 
 
 def connect(s):
-    """The :class:`Cluster` of the settings (a SCHEDULER reached now), or exit with status 2 and one line."""
+    """The :class:`Cluster` of the settings (a SCHEDULER reached and probed now), or exit with status 2 and one line."""
     cluster = Cluster(s)
     if s["SCHEDULER"]:
         try:
-            cluster.client = _connect(s["SCHEDULER"])
+            cluster.client, cluster.code = _connect(s)
         except experiment.ConfigError as error:
             print(f"error: {error}", file=sys.stderr)
             raise SystemExit(2) from None

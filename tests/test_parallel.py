@@ -1,6 +1,8 @@
 """Sweeps on Dask workers (parallel.py): the same bytes as in one process, whatever happens to the workers."""
 
+import contextlib
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -17,6 +19,7 @@ GRID = ["run_ltv_with_param_noise.py", "--system=ltv-constrained", "--backend=dp
 CURVE = ["run_ltv_dynamic_regret_curve_analysis.py", "--system=nonlinear", "--backend=ipopt",
          "--noise_types=disturbance", "--noise_strengths=0.1", "--episode_lengths=10,20", "--horizon_ratios=0.5,1.0"]
 TIMEOUT = 600  # seconds; generous: the machine is shared
+DASK = Path(sys.executable).with_name("dask")  # the command line of the environment's distributed
 
 
 def run(args, *more, check=True):
@@ -106,7 +109,8 @@ def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference,
 def test_the_workers_of_a_running_scheduler_write_the_same_bytes(reference, tmp_path):
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
         result = run(GRID, f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}")
     assert "on 2 workers" in result.stderr
     assert same_files(tmp_path, reference)
@@ -131,4 +135,83 @@ def test_bad_parallel_settings_are_refused_in_one_line_before_any_work(tmp_path,
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: ") \
         and constant in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def documented_cluster():
+    """The three commands of docs/speed.md that start a cluster and run a sweep on it, as argument lists."""
+    text = (ROOT / "docs" / "speed.md").read_text()
+    block = next(b for b in text.split("```bash\n")[1:] if b.startswith("dask scheduler"))
+    commands = [shlex.split(line) for line in block.split("```")[0].splitlines()]
+    assert [c[:2] for c in commands] == [["dask", "scheduler"], ["dask", "worker"], ["python", GRID[0]]]
+    return commands
+
+
+@contextlib.contextmanager
+def stopped_at_the_end(command, folder, env, log):
+    """``command`` running in ``folder`` with ``env``, its output in ``log``; stopped (killed if need be) on exit."""
+    with open(log, "w") as out:
+        process = subprocess.Popen(command, cwd=folder, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                   start_new_session=True)
+    try:
+        yield process
+    finally:
+        process.terminate()  # a worker's nanny closes its worker on SIGTERM
+        try:
+            process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+
+
+@pytest.fixture(scope="module")
+def documented_reference(tmp_path_factory):
+    """The sweep of docs/speed.md's cluster recipe computed in one process."""
+    out = tmp_path_factory.mktemp("documented")
+    sweep = [a for a in documented_cluster()[2][1:] if not a.startswith(("--scheduler=", "--out_dir="))]
+    run(sweep, "--workers=1", f"--out_dir={out}")
+    return out
+
+
+@pytest.mark.parametrize("worker_pythonpath", [False, True], ids=["no PYTHONPATH", "worker PYTHONPATH=repository"])
+def test_a_cluster_started_as_documented_from_elsewhere_writes_the_bytes_of_one_process(
+        documented_reference, tmp_path, worker_pythonpath):
+    """docs/speed.md's commands, scheduler and worker in a folder outside the repository, no PYTHONPATH for the
+    scheduler: the tasks reach it in a form it reads, and the worker runs the code the client sent it."""
+    from distributed import Client
+
+    scheduler, worker, sweep = documented_cluster()
+    port = str(_free_port())
+    scheduler, worker, sweep = ([a.replace("8799", port) for a in c] for c in (scheduler, worker, sweep))
+    env = {name: value for name, value in os.environ.items() if name != "PYTHONPATH"}
+    env["TMPDIR"] = str(tmp_path)  # the workers' scratch folders
+    worker_env = {**env, "PYTHONPATH": str(ROOT)} if worker_pythonpath else env
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    assert not elsewhere.is_relative_to(ROOT)
+    address = f"tcp://127.0.0.1:{port}"
+    with stopped_at_the_end([str(DASK), *scheduler[1:]], elsewhere, env, tmp_path / "scheduler.log"), \
+            stopped_at_the_end([str(DASK), *worker[1:]], elsewhere, worker_env, tmp_path / "worker.log"):
+        with Client(address, timeout=TIMEOUT) as client:
+            client.wait_for_workers(1, timeout=TIMEOUT)
+        out = tmp_path / "out"
+        result = run([a for a in sweep[1:] if not a.startswith("--out_dir=")], f"--out_dir={out}")
+    assert "on 1 workers" in result.stderr and "chunks 2/2" in result.stderr
+    assert "Starting Worker plugin repository-" in (tmp_path / "worker.log").read_text()  # the code it was sent
+    assert same_files(out, documented_reference)
+
+
+def test_a_system_the_workers_cannot_import_is_refused_in_one_line_before_any_work(tmp_path):
+    """A SYSTEM module in the folder the script runs from, not in the repository: the probe task fails on a worker."""
+    from distributed import LocalCluster
+
+    (tmp_path / "my_system.py").write_text("from systems.ltv import *  # the built-in LTV system, under another name\n")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
+        result = subprocess.run([sys.executable, str(ROOT / GRID[0]), "--system=my_system", "--backend=riccati",
+                                 f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}/out"],
+                                cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: SCHEDULER: a probe task failed") and "my_system" in lines[0]
     assert not (tmp_path / "out").exists()
