@@ -79,8 +79,9 @@ def dask_setup(worker):
 
 
 def importable(s):
-    """True, on a worker that imports the repository's modules and the run's SYSTEM: the probe of a SCHEDULER."""
-    experiment.system_module(s)
+    """True, on a worker that imports the repository's modules and the run's SYSTEM, if it has one: the probe of a SCHEDULER."""
+    if "SYSTEM" in s:
+        experiment.system_module(s)
     return True
 
 
