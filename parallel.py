@@ -38,15 +38,12 @@ import cloudpickle
 from tqdm import tqdm
 
 import experiment
-import remote
 
 RETRIES = 3  # a chunk whose worker dies, or that raises, is computed again up to this many times
 CONNECT_TIMEOUT = 5  # seconds to reach a SCHEDULER before it is refused as unreachable
 PROBE_TIMEOUT = 120  # seconds for the probe task on an idle worker, which imports the repository's modules first
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}  # one core a worker
 ROOT = Path(__file__).resolve().parent  # the repository, whose Python files the workers of a SCHEDULER are sent
-
-cloudpickle.register_pickle_by_value(remote)  # what scheduler and workers run before they have the repository
 
 
 def check(s):
@@ -79,7 +76,10 @@ def dask_setup(worker):
 
 
 def importable(s):
-    """True, on a worker that imports the repository's modules and the run's SYSTEM, if it has one: the probe of a SCHEDULER."""
+    """True, on a worker that imports the repository's modules and the run's SYSTEM, if it has one.
+
+    The probe task of a SCHEDULER.
+    """
     if "SYSTEM" in s:
         experiment.system_module(s)
     return True
@@ -97,6 +97,14 @@ def repository_files(root=ROOT):
     return {path.relative_to(root).as_posix(): path.read_bytes() for path in paths}
 
 
+def _remote():
+    """remote.py, pickled by value from now on (imported when first needed, as it imports distributed)."""
+    import remote
+
+    cloudpickle.register_pickle_by_value(remote)
+    return remote
+
+
 class _Run:
     """``remote.run`` as the function of a task, pickled by value whatever pickler Dask uses.
 
@@ -107,10 +115,10 @@ class _Run:
     """
 
     def __call__(self, *arguments):
-        return remote.run(*arguments)
+        return _remote().run(*arguments)
 
     def __reduce__(self):
-        return cloudpickle.loads, (cloudpickle.dumps(remote.run),)
+        return cloudpickle.loads, (cloudpickle.dumps(_remote().run),)
 
 
 def _task(code, function, arguments):
@@ -234,7 +242,7 @@ def _connect(s):
         raise experiment.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
                                      f"{CONNECT_TIMEOUT} s ({why}); start one with `dask scheduler`, or give "
                                      "--scheduler= to run without one") from None
-    code = remote.Code(repository_files())
+    code = _remote().Code(repository_files())
     try:
         client.register_plugin(code, name=code.name)  # to every worker now connected and every one that connects
         probe = client.submit(*_task(code, importable, (s,)), key=f"probe-{uuid.uuid4().hex[:8]}", pure=False,
@@ -248,7 +256,8 @@ def _connect(s):
         why = f"{type(error).__name__}: {' '.join(str(error).split())[:160]}"
         raise experiment.ConfigError(f"SCHEDULER: a probe task failed on the cluster of {address} ({why}); start its "
                                      "scheduler and workers with the packages of this repository's requirements.txt "
-                                     f"(pip install -r {ROOT / 'requirements.txt'})") from None
+                                     f"(pip install -r {ROOT / 'requirements.txt'}), and put a SYSTEM of one's own "
+                                     "into the repository folder, whose modules the workers are sent") from None
     return client, code
 
 

@@ -22,10 +22,10 @@ reference to a repository module would be unpickled, and so imported, on the sch
 import hashlib
 import importlib
 import os
-import pickle
 import sys
 from pathlib import Path
 
+import cloudpickle
 from distributed import get_worker
 from distributed.diagnostics.plugin import WorkerPlugin
 
@@ -94,5 +94,5 @@ def run(fingerprint, names, payload):
     if not os.path.isdir(folder):
         raise RuntimeError(f"this worker has no copy of the client's code {fingerprint} (its plugin did not run)")
     _use(folder, names)
-    function, arguments = pickle.loads(payload)
+    function, arguments = cloudpickle.loads(payload)
     return function(*arguments)
