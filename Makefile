@@ -32,7 +32,7 @@ figures: data
 # The grid and curve studies of the constrained, nonlinear and pendulum systems, and their figures
 # beside the LTV ones, with the batched interior-point backend (qp_batched; the DPP and IPOPT backends
 # give the same inputs to 1e-6 and 1e-5, and took 106 minutes for these six studies here). Each sweep
-# runs its chunks on one Dask worker per core (WORKERS = 0: see parallel.py).
+# runs its chunks on one Dask worker per core (WORKERS = 0: see harness/parallel.py).
 systems: data
 	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=batched --out_dir=data/param_noise_constrained
 	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=batched --out_dir=data/regret_curve_constrained

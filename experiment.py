@@ -14,9 +14,8 @@ import math
 import ltv_system
 import mpc
 from predictions import noise_models
-import parallel
 import systems
-from harness import config, store
+from harness import config, parallel, store
 
 # Errors of this size are a thousand times the data (every episode diverges from eps = 1e3 on);
 # beyond it the costs overflow double precision.

@@ -14,15 +14,14 @@ finished (T, ratio) chunks are kept in OUT_DIR/chunks/: an interrupted run resum
 stopped when rerun with the same settings.
 
 The (T, ratio) chunks are independent tasks: ``--workers=2`` computes them on a local Dask cluster of two
-processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (parallel.py).
+processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
 import numpy as np
 
 import experiment
-from harness import config, store, sweeps
+from harness import config, parallel, store, sweeps
 import mpc
-import parallel
 
 # -----------------------------------------------------------------------------------------------
 NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
@@ -48,7 +47,7 @@ OUT_DIR = "data/regret_curve"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the (T, ratio) chunks: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one
 # per core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes
-# (see parallel.py)
+# (see harness/parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the chunks, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
@@ -103,7 +102,7 @@ def main(argv=None):
     # repr: the shortest text that reads back as the same float, so distinct ratios never share a chunk
     chunks = {f"T_{T:04d}_ratio_{ratio!r}": (T, ratio) for T in lengths for ratio in s["HORIZON_RATIOS"]}
     per_T = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["NOISE_SEEDS"])
-    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
+    with parallel.connect(s, experiment.system_module) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         cluster.run(sweep, length_chunk, chunks, solves={key: per_T * T for key, (T, _) in chunks.items()},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati")
         table = sweep.finish()

@@ -10,16 +10,15 @@ Writes into OUT_DIR: results.csv (one row per system seed), trajectories.npz (x 
 u [seeds, T, 2] and w [seeds, T, 2] in row order), settings.json.
 
 The seeds are independent tasks: ``--workers=2`` computes them on a local Dask cluster of two
-processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (parallel.py).
+processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
 import pandas as pd
 
 import experiment
-from harness import config, store, sweeps
+from harness import config, parallel, store, sweeps
 import ltv_system
 import mpc
-import parallel
 
 # -----------------------------------------------------------------------------------------------
 SYSTEM_SEEDS = (100, 101, 102, 103, 104)  # seeds of the disturbance w of the true system
@@ -29,7 +28,7 @@ VARIANT = "published"  # "published" (the published figures), "paper-text" (the 
 OUT_DIR = "data/offline"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the seeds: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: 1, since OPT is
-# one Riccati sweep a seed); the files are the same bytes (see parallel.py)
+# one Riccati sweep a seed); the files are the same bytes (see harness/parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the seeds, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 

@@ -12,13 +12,12 @@ u [rows, T, m] in row order; n, m of the system), settings.json. While it runs, 
 OUT_DIR/chunks/: an interrupted run resumes where it stopped when rerun with the same settings.
 
 The horizons are independent tasks: ``--workers=2`` computes them on a local Dask cluster of two
-processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (parallel.py).
+processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
 import experiment
-from harness import config, store, sweeps
+from harness import config, parallel, store, sweeps
 import mpc
-import parallel
 
 # -----------------------------------------------------------------------------------------------
 NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
@@ -44,7 +43,7 @@ TERMINAL_COST = "myopic"  # "myopic" (published), "zero", "dare" or "oracle": se
 OUT_DIR = "data/param_noise"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the horizons: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per
-# core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes (see parallel.py)
+# core for the cvxpy, dpp, ipopt and batched backends, 1 for riccati); the files are the same bytes (see harness/parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the horizons, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
@@ -87,7 +86,7 @@ def main(argv=None):
     started = store.now()
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}  # one chunk per horizon
     n_episodes = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"])
-    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
+    with parallel.connect(s, experiment.system_module) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
         cluster.run(sweep, horizon_chunk, chunks, solves={key: n_episodes * s["EPISODE_LENGTH"] for key in chunks},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati")
         table = sweep.finish()

@@ -13,16 +13,15 @@ Writes into OUT_DIR: results.csv (one row per episode, with ``swept, value``), t
 settings.json; resumable per value like the other sweeps.
 
 The values are independent tasks: ``--workers=2`` computes them on a local Dask cluster of two
-processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (parallel.py).
+processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
 import numpy as np
 
 import experiment
-from harness import config, store, sweeps
+from harness import config, parallel, store, sweeps
 import ltv_system
 import mpc
-import parallel
 
 # -----------------------------------------------------------------------------------------------
 SWEPT = "U_MAX"  # the constant swept: "U_MAX" (ltv-constrained, dpp) or "GAMMA" (nonlinear, ipopt)
@@ -40,7 +39,7 @@ TERMINAL_COST = "myopic"  # "myopic" (published), "zero" or "dare": see mpc.term
 OUT_DIR = "data/regret_vs_u_max"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the values: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per core);
-# the files are the same bytes (see parallel.py)
+# the files are the same bytes (see harness/parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the values, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 

@@ -25,7 +25,7 @@ LAYERS = {
     "systems": ("systems", "examples"),
     "controllers": ("controllers",),
     "metrics": ("metrics",),
-    "scripts": ("experiment", "parallel", "plotting", "run_*", "plot_*", "make_docs", "benchmark"),
+    "scripts": ("experiment", "plotting", "run_*", "plot_*", "make_docs", "benchmark"),
 }
 SHARED = ("harness",)  # layers that every layer above may use; the harness itself imports no other layer
 
