@@ -1,7 +1,10 @@
 """The documentation's figures and tables, regenerated from the data the sweeps wrote (`make docs`).
 
 - FIGURES, drawn by the plot scripts into FIGURE_DIR, are copied into DOCS_DIR/figures at most
-  WIDTH pixels wide: the small PNGs the README shows, committed with the code.
+  WIDTH pixels wide: the small PNGs the README shows, committed with the code. One that a longer
+  target than `make figures` draws (LONGER_TARGETS: `make adaptive`) and that is not there is
+  skipped, naming the target, and its committed copy kept; a missing one of `make figures` stops
+  the run before anything is written.
 - The tables of DOCS_DIR that the data determine are printed again from the data, and each is
   looked up in its page: one that the page does not hold as printed is reported with the lines
   to paste, and the run exits with status 1, so that text and data cannot drift apart silently.
@@ -45,6 +48,11 @@ PUBLISHED_DIRS = ("data/adaptive_horizon_ltv_published", "data/adaptive_horizon_
 NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with the network's predictions; checked
 # when present
 # -----------------------------------------------------------------------------------------------
+
+# The figures of FIGURES that `make figures` does not draw, and the target that does: after `make figures` alone
+# they are skipped, as the tables of PAPER_SYSTEM_DIRS, PUBLISHED_DIRS and NETWORK_ADAPTIVE_DIR are.
+LONGER_TARGETS = {"adaptive_horizon_paper_system": "make adaptive", "adaptive_horizon_paper_published": "make adaptive",
+                  "adaptive_horizon_network": "make adaptive"}
 
 NO_HORIZON = 100.0  # a best horizon whose mean regret exceeds this multiple of OPT's cost "does not work"
 
@@ -172,13 +180,18 @@ def network_table(table):
 
 
 def copy_figures(s):
+    """Copy FIGURES into DOCS_DIR/figures; skip those of LONGER_TARGETS not drawn, stop at any other missing."""
     target = Path(s["DOCS_DIR"]) / "figures"
     missing = [name for name in s["FIGURES"] if not (Path(s["FIGURE_DIR"]) / f"{name}.png").is_file()]
-    if missing:  # before anything is written
-        print(f"error: {Path(s['FIGURE_DIR']) / missing[0]}.png does not exist: draw it first (`make figures`)", file=sys.stderr)
+    fatal = [name for name in missing if name not in LONGER_TARGETS]
+    if fatal:  # before anything is written
+        print(f"error: {Path(s['FIGURE_DIR']) / fatal[0]}.png does not exist: draw it first (`make figures`)", file=sys.stderr)
         raise SystemExit(2)
+    for name in missing:
+        print(f"skipping {Path(s['FIGURE_DIR']) / name}.png: it does not exist (`{LONGER_TARGETS[name]}` draws it; "
+              f"{target / name}.png kept)")
     target.mkdir(parents=True, exist_ok=True)
-    for name in s["FIGURES"]:
+    for name in [name for name in s["FIGURES"] if name not in missing]:
         source = Path(s["FIGURE_DIR"]) / f"{name}.png"
         with Image.open(source) as image:
             scale = min(1.0, s["WIDTH"] / image.width)

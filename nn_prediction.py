@@ -12,6 +12,24 @@ steps of one system: MSE loss, Adam, ``torch.manual_seed(seed)`` right before th
 (the published code's effective seed; here inside ``torch.random.fork_rng`` so the caller's global
 generator is left as it was).
 
+The same bits on every x86-64 CPU. Two kernels of torch's CPU build give last bits that depend on
+the processor, and 50,000 float32 Adam steps amplify those bits into a different network (regret
+0.0761 against 0.0312 at k = 50; docs/results.md, "The network experiment"):
+
+- MKL's matrix products (every Linear layer, forward and backward, and the bias gradients) take a
+  code path chosen for the CPU (SSE4.2, AVX2, AVX-512, and others on AMD), each summing in its own
+  order. Here MKL is put in its conditional numerical reproducibility mode COMPATIBLE (the SSE2 path
+  that every x86-64 CPU runs) when this module is imported, through MKL's own ``mkl_serv_cbwr_set``;
+  MKL refuses the change once it has computed anything in the process, so training and prediction
+  check the mode (``check_kernels``) and stop naming the way out.
+- torch's Adam updates its moments with ``lerp`` and ``addcmul``, fused multiply-adds in the AVX2
+  and AVX-512 kernels and a multiply then an add in the default ones (``ATEN_CPU_CAPABILITY``).
+  ``adam_update`` writes the same update with one correctly rounded operation per kernel (multiply,
+  add, square root, divide), which every dispatch level computes to the same bits.
+
+Measured (docs/results.md): the ReLU, the loss's reductions and the autograd of the MSE give the
+same bits at every dispatch level; oneDNN is not called. One intra-op thread (TORCH_THREADS).
+
 A network's prediction for step tau does not depend on when it is asked, so the predicted data of
 a whole episode is the network's output at ``t = 0..T-1``, converted to the named fields:
 ``ltv_system.Predictions(base=ltv_system.from_packed(output), k=k, layout=system.layout)`` (which
@@ -19,6 +37,7 @@ clips the Q, R and terminal-Q diagonals at 1e-6) is what the solvers take.
 """
 
 import contextlib
+import ctypes
 
 from pathlib import Path
 
@@ -32,6 +51,37 @@ import ltv_system
 # Most training steps: the MSE and MAE after every step are kept in memory (16 bytes a step) and
 # written to training.csv (about 50 bytes a step); 10**7 steps take hours at ~800 steps/s.
 MAX_STEPS = 10**7
+ADAM_BETAS = (0.9, 0.999)  # Adam's decay rates of the first and second moments (torch's defaults, the published code's)
+ADAM_EPS = 1e-8  # added to the square root of the second moment (torch's default)
+MKL_CBWR_BRANCH = 1  # mkl_service.h: ask mkl_serv_cbwr_get for the code path in force
+MKL_CBWR_COMPATIBLE = 3  # mkl_service.h: the code path that gives the same bits on every x86-64 CPU
+
+
+def mkl_service():
+    """MKL's service functions, in torch's CPU library; None in a torch build without MKL."""
+    if not torch.backends.mkl.is_available():
+        return None
+    names = [p for p in (Path(torch.__file__).parent / "lib").glob("*torch_cpu.*")]
+    return ctypes.CDLL(str(names[0])) if names else None
+
+
+def mkl_code_path():
+    """MKL's code path in force: ``MKL_CBWR_COMPATIBLE`` (3), another mkl_service.h value, or None without MKL."""
+    service = mkl_service()
+    return None if service is None else service.mkl_serv_cbwr_get(MKL_CBWR_BRANCH)
+
+
+def check_kernels():
+    """A RuntimeError unless MKL, if torch uses it, is on its COMPATIBLE code path (module docstring)."""
+    path = mkl_code_path()
+    if path not in (None, MKL_CBWR_COMPATIBLE):
+        raise RuntimeError(f"MKL runs its CPU-specific code path (mode {path}), whose last bits differ between CPUs: "
+                           "import nn_prediction before any torch computation, or set MKL_CBWR=COMPATIBLE")
+
+
+# Before any torch computation of the importer: MKL refuses a change of code path once it has run.
+if (_service := mkl_service()) is not None:
+    _service.mkl_serv_cbwr_set(MKL_CBWR_COMPATIBLE)
 
 
 @contextlib.contextmanager
@@ -100,7 +150,9 @@ def train(network, targets, learning_rate, checkpoints, device="cpu", progress=F
     network = network.to(device)
     x = scaled_inputs(targets.shape[0]).to(device)
     y = torch.as_tensor(targets, dtype=torch.float32, device=device)
-    optimiser = torch.optim.Adam(network.parameters(), lr=learning_rate)
+    check_kernels()
+    parameters = list(network.parameters())
+    moments = [(torch.zeros_like(p), torch.zeros_like(p)) for p in parameters]
     mse, mae = np.zeros(checkpoints[-1] + 1), np.zeros(checkpoints[-1] + 1)
     with tqdm(total=checkpoints[-1], desc="training", unit="step", disable=not progress, mininterval=0.5) as bar:
         step = 0
@@ -111,16 +163,41 @@ def train(network, targets, learning_rate, checkpoints, device="cpu", progress=F
                 mse[step], mae[step] = loss.item(), error.abs().mean().item()
                 if step == checkpoint:
                     break
-                optimiser.zero_grad()
+                for p in parameters:
+                    p.grad = None
                 loss.backward()
-                optimiser.step()
                 step += 1
+                adam_update(parameters, moments, step, learning_rate)
                 bar.update()
             yield checkpoint, network, mse[: step + 1].copy(), mae[: step + 1].copy()
 
 
+def adam_update(parameters, moments, step, learning_rate):
+    """Update of Adam (Kingma and Ba 2015, Algorithm 1) in place, from the gradients of ``parameters``.
+
+    With gradient g and the moments (m, v) of each parameter p, update number t = ``step`` >= 1 is
+
+        m <- beta1 m + (1 - beta1) g,        v <- beta2 v + (1 - beta2) g^2,
+        p <- p - (lr / (1 - beta1^t)) m / (sqrt(v) / sqrt(1 - beta2^t) + eps),
+
+    torch.optim.Adam's update (ADAM_BETAS, ADAM_EPS), written as one multiply, add, square root or
+    divide per kernel: each is correctly rounded, so every kernel dispatch level gives the same
+    bits (torch's own fuses multiply and add in its AVX2 kernels only; module docstring).
+    """
+    beta1, beta2 = ADAM_BETAS
+    step_size = learning_rate / (1.0 - beta1 ** step)
+    root_correction = (1.0 - beta2 ** step) ** 0.5
+    with torch.no_grad():
+        for p, (m, v) in zip(parameters, moments):
+            g = p.grad
+            m.mul_(beta1).add_(g * (1.0 - beta1))
+            v.mul_(beta2).add_(g * g * (1.0 - beta2))
+            p.sub_(m * step_size / (v.sqrt() / root_correction + ADAM_EPS))
+
+
 def predicted_data(network, T, device="cpu"):
     """The network's predicted packed data of steps 0..T-1, ``[T, 20]`` (float64, not clipped)."""
+    check_kernels()
     dtype = next(network.parameters()).dtype
     with torch.no_grad():
         return network(scaled_inputs(T).to(check_device(device), dtype)).cpu().double().numpy()

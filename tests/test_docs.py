@@ -4,6 +4,8 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 LINK = re.compile(r"\]\(([^)\s]+)\)")  # the target of a Markdown link or image
 
@@ -89,3 +91,33 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     assert make_docs.network_experiment_table(experiment_rows, (10, 50000), (10, 50)) == [
         "| 10 | 732 | 1.02e7 (diverged) | 0.580 |", "| 50,000 | 37.0 | 0.0761 | 0.0106 |"]
     assert make_docs._three_digits(3078.2) == "3,080" and make_docs._three_digits(29244.7) == "29,200"
+
+
+def _drawn(figure_dir, names):
+    figure_dir.mkdir()
+    from PIL import Image
+    for name in names:
+        Image.new("RGB", (40, 20), "white").save(figure_dir / f"{name}.png")
+
+
+def test_make_docs_skips_the_figures_of_a_longer_target_naming_it(tmp_path, capsys):
+    import make_docs
+    s = {"FIGURES": make_docs.FIGURES, "FIGURE_DIR": str(tmp_path / "fig"), "DOCS_DIR": str(tmp_path / "docs"), "WIDTH": 1000}
+    by_figures = [name for name in make_docs.FIGURES if name not in make_docs.LONGER_TARGETS]
+    assert by_figures and len(by_figures) < len(make_docs.FIGURES)
+    _drawn(tmp_path / "fig", by_figures)  # what `make figures` leaves
+    make_docs.copy_figures(s)
+    out = capsys.readouterr().out
+    assert sorted(p.stem for p in (tmp_path / "docs/figures").iterdir()) == sorted(by_figures)
+    for name in make_docs.LONGER_TARGETS:
+        assert f"skipping {tmp_path / 'fig' / name}.png: it does not exist (`make adaptive` draws it" in out
+
+
+def test_make_docs_stops_before_writing_when_a_figure_of_make_figures_is_missing(tmp_path, capsys):
+    import make_docs
+    s = {"FIGURES": make_docs.FIGURES, "FIGURE_DIR": str(tmp_path / "fig"), "DOCS_DIR": str(tmp_path / "docs"), "WIDTH": 1000}
+    _drawn(tmp_path / "fig", make_docs.FIGURES[1:])
+    with pytest.raises(SystemExit) as stop:
+        make_docs.copy_figures(s)
+    assert stop.value.code == 2 and f"{make_docs.FIGURES[0]}.png does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "docs").exists()

@@ -1,5 +1,6 @@
 """The network experiment: data layout, hand-built exact network, training, weights, bad settings."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -202,3 +203,79 @@ def test_training_threads_are_set_for_the_block_only():
     with pytest.raises(ValueError, match="threads must be an integer >= 1"):
         with nnp.torch_threads(0):
             pass
+
+
+def test_adam_update_is_torchs_adam():
+    """nn_prediction.adam_update against torch.optim.Adam: the same update, rounded differently only."""
+    targets = ls.packed_data(ls.make_system(20))
+    ours, theirs = nnp.make_network(16, seed=2).double(), nnp.make_network(16, seed=2).double()
+    x, y = nnp.scaled_inputs(20).double(), torch.as_tensor(targets)
+    parameters = list(ours.parameters())
+    moments = [(torch.zeros_like(p), torch.zeros_like(p)) for p in parameters]
+    optimiser = torch.optim.Adam(theirs.parameters(), lr=1e-2)
+    for step in range(1, 21):
+        for network in (ours, theirs):
+            network.zero_grad()
+            (network(x) - y).square().mean().backward()
+        nnp.adam_update(parameters, moments, step, 1e-2)
+        optimiser.step()
+    moved = [(p - q).abs().max().item() for p, q in zip(ours.parameters(), nnp.make_network(16, seed=2).double().parameters())]
+    assert min(moved) > 1e-3  # 20 steps of size about 1e-2 moved every parameter
+    for p, q in zip(ours.parameters(), theirs.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-12, atol=1e-14)
+
+
+def test_mkl_is_on_its_compatible_code_path_once_imported():
+    if nnp.mkl_service() is None:
+        pytest.skip("this torch build has no MKL")
+    assert nnp.mkl_code_path() == nnp.MKL_CBWR_COMPATIBLE
+
+
+def test_training_after_mkl_ran_on_its_own_path_stops_naming_the_way_out():
+    if nnp.mkl_service() is None:
+        pytest.skip("this torch build has no MKL")
+    code = ("import torch; torch.ones(8, 8) @ torch.ones(8, 8); import nn_prediction as nnp, numpy as np; "
+            "list(nnp.train(nnp.make_network(4), np.zeros((5, 20)), 1e-3, (1,)))")
+    env = {name: value for name, value in os.environ.items() if name != "MKL_CBWR"}
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env)
+    assert result.returncode != 0 and "import nn_prediction before any torch computation" in result.stderr
+
+
+# Two machines in one: torch's default kernels with MKL limited to SSE4.2, and its AVX2 kernels with MKL's AVX2
+# path (AVX-512 here otherwise); an AMD EPYC of the issue (#27) runs the second.
+_DISPATCH = {"default": {"ATEN_CPU_CAPABILITY": "default", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+             "avx2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}}
+
+
+def _dispatch_levels(env):
+    """The torch kernel level and MKL's own choice of code path (mkl_service.h values) in a process with ``env``."""
+    code = ("import nn_prediction as nnp, torch; "
+            "print(torch.backends.cpu.get_cpu_capability(), nnp.mkl_service().mkl_serv_cbwr_get_auto_branch())")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
+                         env={**os.environ, **env}).stdout.split()
+    return out[0], int(out[1])
+
+
+def test_training_gives_the_same_bytes_at_two_kernel_dispatch_levels(tmp_path):
+    if nnp.mkl_service() is None:
+        pytest.skip("this torch build has no MKL")
+    levels = {name: _dispatch_levels(env) for name, env in _DISPATCH.items()}
+    if levels["avx2"][0] != "AVX2":
+        pytest.skip(f"this CPU has no AVX2 kernels (torch reports {levels['avx2'][0]})")
+    assert levels["default"][0] == "DEFAULT" and levels["default"][1] < levels["avx2"][1]  # two code paths really
+    args = ["--train_checkpoints=50,300", "--horizons=5,20", "--hidden=64", "--episode_length=20"]
+    for name, env in _DISPATCH.items():
+        subprocess.run([sys.executable, str(ROOT / "run_ltv_with_nn_predictions.py"), *args,
+                        f"--out_dir={tmp_path / name}"], cwd=ROOT, capture_output=True, text=True, check=True,
+                       timeout=300, env={**os.environ, **env})
+    a, b = tmp_path / "default", tmp_path / "avx2"
+    for steps in (50, 300):
+        first = torch.load(nnp.checkpoint_path(a, steps), weights_only=True)
+        second = torch.load(nnp.checkpoint_path(b, steps), weights_only=True)
+        assert first.keys() == second.keys()
+        for key in first:
+            assert first[key].numpy().tobytes() == second[key].numpy().tobytes(), (steps, key)
+        predictions = [nnp.predicted_data(nnp.load_network(nnp.checkpoint_path(d, steps), 64), 20) for d in (a, b)]
+        assert predictions[0].tobytes() == predictions[1].tobytes()
+    assert (a / "training.csv").read_bytes() == (b / "training.csv").read_bytes()
+    assert (a / "results.csv").read_bytes() == (b / "results.csv").read_bytes()
