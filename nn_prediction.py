@@ -28,7 +28,8 @@ the processor, and 50,000 float32 Adam steps amplify those bits into a different
   add, square root, divide), which every dispatch level computes to the same bits.
 
 Measured (docs/results.md): the ReLU, the loss's reductions and the autograd of the MSE give the
-same bits at every dispatch level; oneDNN is not called. One intra-op thread (TORCH_THREADS).
+same bits at every dispatch level; oneDNN is not called. The bits are those of one thread count
+(TORCH_THREADS, 1 by default): MKL's COMPATIBLE path sums in another order with two.
 
 A network's prediction for step tau does not depend on when it is asked, so the predicted data of
 a whole episode is the network's output at ``t = 0..T-1``, converted to the named fields:
@@ -54,7 +55,8 @@ MAX_STEPS = 10**7
 ADAM_BETAS = (0.9, 0.999)  # Adam's decay rates of the first and second moments (torch's defaults, the published code's)
 ADAM_EPS = 1e-8  # added to the square root of the second moment (torch's default)
 MKL_CBWR_BRANCH = 1  # mkl_service.h: ask mkl_serv_cbwr_get for the code path in force
-MKL_CBWR_COMPATIBLE = 3  # mkl_service.h: the code path that gives the same bits on every x86-64 CPU
+MKL_CBWR_COMPATIBLE = 3  # mkl_service.h: the SSE2 code path every x86-64 CPU runs, the same bits on all of them
+# (for one thread count: with 2 threads the last bits differ from 1's, STRICT (0x10000) or not; TORCH_THREADS)
 
 
 def mkl_service():
@@ -66,7 +68,7 @@ def mkl_service():
 
 
 def mkl_code_path():
-    """MKL's code path in force: ``MKL_CBWR_COMPATIBLE`` (3), another mkl_service.h value, or None without MKL."""
+    """MKL's code path in force: ``MKL_CBWR_COMPATIBLE``, another mkl_service.h value, or None without MKL."""
     service = mkl_service()
     return None if service is None else service.mkl_serv_cbwr_get(MKL_CBWR_BRANCH)
 
