@@ -55,6 +55,9 @@ LONGER_TARGETS = {"adaptive_horizon_paper_system": "make adaptive", "adaptive_ho
                   "adaptive_horizon_network": "make adaptive"}
 
 NO_HORIZON = 100.0  # a best horizon whose mean regret exceeds this multiple of OPT's cost "does not work"
+# A no-error regret below this is the rounding of cost - OPT (both about 51), whose digits depend on OpenBLAS's kernels:
+# 7.105e-15 (one ulp of 51.22) with its Haswell and SkylakeX kernels, 0 with Sandybridge and Prescott (docs/speed.md).
+ROUNDING = 1e-12
 
 
 def validate(s):
@@ -63,9 +66,11 @@ def validate(s):
 
 
 def published_table(table):
-    """The row of no-error regrets by horizon (docs/results.md), from the grid's results."""
+    """The row of no-error regrets by horizon (docs/results.md), from the grid's results; one below ROUNDING
+    prints as such, its digits being those of the CPU's BLAS kernels."""
     clean = table[table["noise_strength"] == 0.0].groupby("horizon")["regret"].mean()
-    return ["| regret | " + " | ".join(f"{r:.4g}" for r in clean.to_numpy()) + " |"]
+    return ["| regret | " + " | ".join(f"{r:.4g}" if abs(r) >= ROUNDING else f"< {ROUNDING:g} (rounding)"
+                                       for r in clean.to_numpy()) + " |"]
 
 
 def _three_digits(v):

@@ -55,7 +55,7 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
                7.1e-15]
     grid = pd.DataFrame({"noise_strength": 0.0, "horizon": range(10, 101, 10), "regret": regrets})
     row = make_docs.published_table(grid)[0]
-    assert row == "| regret | 35.78 | 2.187 | 0.2684 | 0.0401 | 0.003524 | 0.0004116 | 4.416e-05 | 4.074e-06 | 3.551e-07 | 7.1e-15 |"
+    assert row == "| regret | 35.78 | 2.187 | 0.2684 | 0.0401 | 0.003524 | 0.0004116 | 4.416e-05 | 4.074e-06 | 3.551e-07 | < 1e-12 (rounding) |"
     best = pd.DataFrame({"noise_type": ["disturbance", "full"], "noise_strength": [0.1, 0.1], "k_star": [96, 74],
                          "k_star_p10": [48.9, 29.5], "k_star_p90": [93.3, 95.3], "gain": [0.972711, 0.606116],
                          "regret_at_k_star": [0.1, 2e4]})
