@@ -198,10 +198,11 @@ def adam_update(parameters, moments, step, learning_rate):
 
 
 def predicted_data(network, T, device="cpu"):
-    """The network's predicted packed data of steps 0..T-1, ``[T, 20]`` (float64, not clipped)."""
+    """The network's predicted packed data of steps 0..T-1, ``[T, 20]`` (float64, not clipped), in one thread:
+    MKL's COMPATIBLE path gives other last bits in two, so every caller gets the training script's bits."""
     check_kernels()
     dtype = next(network.parameters()).dtype
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads(1):
         return network(scaled_inputs(T).to(check_device(device), dtype)).cpu().double().numpy()
 
 
