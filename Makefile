@@ -1,7 +1,7 @@
 # `make figures` sets up .venv and regenerates every result and figure; `make test` runs the tests.
 PYTHON := .venv/bin/python
 
-.PHONY: figures data systems adaptive asymptotics docs test benchmark clean
+.PHONY: figures data systems adaptive asymptotics docs test test-fast benchmark clean
 
 .venv/installed: requirements.txt
 	python3 -m venv .venv
@@ -104,6 +104,10 @@ docs: figures adaptive
 
 test: .venv/installed
 	$(PYTHON) -m pytest
+
+# The unit tests and known answers, without the tests that run whole scripts (tests/conftest.py).
+test-fast: .venv/installed
+	$(PYTHON) -m pytest -m "not script"
 
 benchmark: .venv/installed
 	$(PYTHON) benchmark.py

@@ -259,6 +259,7 @@ def _run(tmp_path, *args):
                           cwd=ROOT, capture_output=True, text=True)
 
 
+@pytest.mark.script
 def test_the_script_writes_every_controller_and_resumes(tmp_path):
     args = ("--episode_length=600", "--seeds=0,1", "--episodes=2", "--noise_strengths=0.025,0.1")
     done = _run(tmp_path, *args)
@@ -403,6 +404,7 @@ def test_the_own_rules_beat_the_best_fixed_horizon_on_the_paper_system(rule, noi
     assert np.all(own["regret"].mean(axis=-1) < best.mean(axis=-1))
 
 
+@pytest.mark.script
 def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     args = ("--system=ltv", "--terminal_cost=myopic", "--noise_model=iid", "--noise_types=disturbance,full",
             "--controllers=fixed,best-fixed,averaged,corrected", "--horizons=1,5,20", "--episode_length=20",
@@ -443,6 +445,7 @@ def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     (("--horizons=0",), "HORIZONS: the largest horizon must be >= 1"),
     (("--episodes=0",), "EPISODES"),
 ])
+@pytest.mark.script
 def test_bad_settings_are_refused_in_one_line(tmp_path, args, message):
     done = _run(tmp_path, *args)
     assert done.returncode == 2
@@ -450,6 +453,7 @@ def test_bad_settings_are_refused_in_one_line(tmp_path, args, message):
     assert not (tmp_path / "results.csv").exists()
 
 
+@pytest.mark.script
 def test_the_figures_are_drawn_from_the_folders_and_a_damaged_trace_file_is_refused(tmp_path):
     for T in (300, 900):
         done = _run(tmp_path / f"T{T}", f"--episode_length={T}", "--seeds=0,1")

@@ -37,6 +37,7 @@ def _run(out, network_dir, *args):
                            f"--out_dir={out}", *args], cwd=ROOT, capture_output=True, text=True)
 
 
+@pytest.mark.script
 def test_fixed_horizons_are_the_network_runs_and_best_fixed_is_their_least(tmp_path, network_dir):
     done = _run(tmp_path, network_dir)
     assert done.returncode == 0, done.stderr
@@ -62,6 +63,7 @@ def test_fixed_horizons_are_the_network_runs_and_best_fixed_is_their_least(tmp_p
     assert settings["TRAIN_CHECKPOINTS"] == [10, 300]  # () resolved to the network folder's checkpoints
 
 
+@pytest.mark.script
 def test_the_figure_is_drawn_from_the_folder(tmp_path, network_dir):
     assert _run(tmp_path / "a", network_dir).returncode == 0
     benchmark = tmp_path / "T300"  # the figures of the GAPS/BAPS benchmark need one folder
@@ -77,6 +79,7 @@ def test_the_figure_is_drawn_from_the_folder(tmp_path, network_dir):
     assert done.returncode == 2 and "results.csv does not match the checksum" in done.stderr, done.stderr
 
 
+@pytest.mark.script
 def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_dir, monkeypatch):
     argv = [*ARGS, f"--network_dir={network_dir}", f"--out_dir={tmp_path}/a"]
     assert _run(tmp_path / "b", network_dir).returncode == 0
@@ -165,6 +168,7 @@ def test_the_applied_gains_are_those_of_the_horizon_in_force():
     (("--train_checkpoints=20",), "TRAIN_CHECKPOINTS: [20] are not checkpoints of"),
     (("--predictions=oracle",), "PREDICTIONS: 'oracle' is not one of"),
 ])
+@pytest.mark.script
 def test_bad_network_settings_are_refused_in_one_line(tmp_path, network_dir, args, message):
     done = _run(tmp_path, network_dir, *args)
     assert done.returncode == 2
@@ -172,6 +176,7 @@ def test_bad_network_settings_are_refused_in_one_line(tmp_path, network_dir, arg
     assert not (tmp_path / "results.csv").exists()
 
 
+@pytest.mark.script
 def test_a_missing_network_folder_or_checkpoint_is_named_with_the_command_that_makes_it(tmp_path, network_dir):
     done = _run(tmp_path / "a", tmp_path / "none")
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
@@ -187,6 +192,7 @@ def test_a_missing_network_folder_or_checkpoint_is_named_with_the_command_that_m
     assert done.returncode == 2 and "step_000010.pt does not match the checksum" in done.stderr, done.stderr
 
 
+@pytest.mark.script
 def test_the_rule_is_refused_on_noisy_predictions(tmp_path):
     done = subprocess.run([sys.executable, "run_adaptive_horizon.py", "--controllers=bootstrap-horizon",
                            f"--out_dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True)

@@ -132,6 +132,7 @@ def _run(tmp_path, *args):
                           cwd=ROOT, capture_output=True, text=True)
 
 
+@pytest.mark.script
 def test_the_script_runs_the_published_controllers_on_the_paper_system(tmp_path):
     done = _run(tmp_path, "--terminal_cost=myopic", "--noise_model=iid", "--noise_types=disturbance",
                 "--controllers=fixed,baps,gaps,gaps-final,self-tuning-lambda", "--horizons=2,10,20",
@@ -174,6 +175,7 @@ def test_the_script_runs_the_published_controllers_on_the_paper_system(tmp_path)
     (("--controllers=gaps", "--horizons=1", "--terminal_cost=zero", "--variant=paper-text"),
      "CONTROLLERS: 'gaps' on SYSTEM 'ltv': the closed loop of the longest horizon does not contract"),
 ])
+@pytest.mark.script
 def test_bad_settings_of_the_published_controllers_are_refused_in_one_line(tmp_path, args, message):
     done = _run(tmp_path, "--noise_model=iid", "--noise_types=disturbance", "--horizons=1,2", "--noise_strengths=0.1",
                 "--seeds=200", *args)

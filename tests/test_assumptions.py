@@ -109,6 +109,7 @@ def test_published_system_fails_the_bound_on_q_and_the_bounded_variant_does_not(
         assert _failing(asm.check(*data, 2, (100, 200, 400, 800))) == expected
 
 
+@pytest.mark.script
 def test_script_writes_the_table_and_refuses_bad_lengths_in_one_line(tmp_path):
     def run(*args):
         return subprocess.run([sys.executable, "run_assumption_check.py", *args], cwd=ROOT, capture_output=True,

@@ -62,6 +62,7 @@ def test_predicted_exponents_of_decaying_errors():
         asymptotics.predicted_exponent(0.1, "regret")
 
 
+@pytest.mark.script
 def test_figure_script_draws_from_two_variant_curves_and_refuses_a_bad_span(tmp_path):
     def run(script, *args):
         return subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True)

@@ -128,6 +128,7 @@ def run(*args, check=True):
                           capture_output=True, text=True, check=check, timeout=300)
 
 
+@pytest.mark.script
 def test_the_grid_script_writes_the_dpp_columns(tmp_path):
     args = ["--system=ltv-constrained", "--noise_strengths=0.1,1", "--horizons=3,12", "--seeds=200",
             "--episode_length=20", "--u_max=0.3", "--workers=1"]
@@ -144,6 +145,7 @@ def test_the_grid_script_writes_the_dpp_columns(tmp_path):
     ("nonlinear", "dpp", "it needs --backend=ipopt or --backend=batched"),
     ("ltv-constrained", "ipopt", "it needs --backend=dpp or --backend=cvxpy or --backend=batched"),
 ])
+@pytest.mark.script
 def test_a_backend_that_cannot_solve_the_system_is_refused_in_one_line(tmp_path, system, backend, needs):
     result = run(f"--system={system}", f"--backend={backend}", "--horizons=3", f"--out_dir={tmp_path}", check=False)
     assert result.returncode == 2 and result.stderr.splitlines() == [result.stderr.strip()]

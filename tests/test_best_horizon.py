@@ -74,6 +74,7 @@ def test_the_bound_holds_for_the_per_step_errors_it_bounds(terms):
     assert np.all(e <= bound + 1e-12)
 
 
+@pytest.mark.script
 def test_the_script_writes_the_map_and_the_plot_draws_it(tmp_path):
     args = ["--episode_lengths=12", "--noise_strengths=0.01,1", "--seeds=200,201", "--q1_window=4",
             f"--out_dir={tmp_path}/best"]

@@ -107,6 +107,7 @@ def run(*args):
                           text=True, timeout=300)
 
 
+@pytest.mark.script
 def test_the_grid_script_reproduces_the_gaps_ratios(tmp_path):
     result = run("--system=double-integrator", "--terminal_cost=dare", "--noise_types=disturbance",
                  "--noise_model=cumulative", "--horizons=0,1,3,7", "--episode_length=10000", "--seeds=0",
@@ -125,6 +126,7 @@ def test_the_grid_script_reproduces_the_gaps_ratios(tmp_path):
     (("--noise_model=shrinking",), "error: NOISE_MODEL: 'shrinking' is not one of ('iid', 'cumulative', 'decaying', 'growing', 'regime')"),
     (("--horizons=0,5",), "error: HORIZONS: 0 is outside the allowed range [1, 100]"),
 ])
+@pytest.mark.script
 def test_bad_noise_settings_are_refused_in_one_line(tmp_path, args, message):
     result = run("--system=double-integrator", *args, f"--out_dir={tmp_path}/out")
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr

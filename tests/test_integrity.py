@@ -158,6 +158,7 @@ def test_one_lock_per_folder_names_its_holder(tmp_path):
     lock.FolderLock(tmp_path, "run_y.py").acquire().release()
 
 
+@pytest.mark.script
 def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path, capsys):
     holder = subprocess.Popen([sys.executable, "-c", (
         "import sys, time; from harness import lock; lock.FolderLock(sys.argv[1], 'run_x.py').acquire(); "
@@ -213,6 +214,7 @@ def _copy(folder, to):
     (lambda out: (out / "trajectories.npz").unlink(), "trajectories.npz is missing"),
     (lambda out: (out / "trajectories.npz").write_bytes(b"garbage"), "trajectories.npz does not match"),
 ])
+@pytest.mark.script
 def test_a_damaged_finished_folder_is_refused_until_fresh(reference, tmp_path, damage, named):
     out = _copy(reference, tmp_path / "out")
     damage(out)
@@ -224,6 +226,7 @@ def test_a_damaged_finished_folder_is_refused_until_fresh(reference, tmp_path, d
 
 @pytest.mark.parametrize("name, text", [("settings.json", "garbage"), ("settings.json", ""),
                                         ("chunks/sweep.json", "[1, 2"), ("chunks/sweep.json", "[1, 2]")])
+@pytest.mark.script
 def test_unreadable_records_are_named(reference, tmp_path, name, text):
     out = _copy(reference, tmp_path / "out")
     if name.startswith("chunks"):
@@ -245,6 +248,7 @@ def _start(args, out):
 
 
 @pytest.mark.parametrize("other", [[], ["--seeds=201"], ["--fresh=True"]])
+@pytest.mark.script
 def test_a_second_writer_is_refused_and_the_first_finishes(tmp_path, other):
     first = _start(SLOW, tmp_path / "out")
     second = run(*SLOW, f"--out_dir={tmp_path / 'out'}", *other, check=False)
@@ -257,6 +261,7 @@ def test_a_second_writer_is_refused_and_the_first_finishes(tmp_path, other):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["results.csv", "settings.json", "trajectories.npz"]
 
 
+@pytest.mark.script
 def test_a_run_killed_mid_sweep_leaves_a_lock_that_is_taken_over(tmp_path):
     first = _start(SLOW, tmp_path / "out")
     first.kill()
@@ -273,6 +278,7 @@ def test_a_run_killed_mid_sweep_leaves_a_lock_that_is_taken_over(tmp_path):
     ("{tmp}/file", ["OUT_DIR {tmp}/file is a file, not a folder"]),
     ("{tmp}/file/sub", ["OUT_DIR {tmp}/file/sub cannot be created (Not a directory)"]),
 ])
+@pytest.mark.script
 def test_bad_output_folders_are_refused_in_one_line(tmp_path, out_dir, fragments):
     (tmp_path / "file").write_text("not a folder")
     result = run(*GRID, f"--out_dir={out_dir.format(tmp=tmp_path)}", check=False)
@@ -280,6 +286,7 @@ def test_bad_output_folders_are_refused_in_one_line(tmp_path, out_dir, fragments
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"] and not (ROOT / "results.csv").exists()
 
 
+@pytest.mark.script
 def test_a_read_only_output_folder_is_refused_in_one_line(tmp_path):
     readonly = tmp_path / "ro"
     readonly.mkdir()
@@ -292,6 +299,7 @@ def test_a_read_only_output_folder_is_refused_in_one_line(tmp_path):
         subprocess.run(["umount", str(readonly)], check=True)
 
 
+@pytest.mark.script
 def test_a_home_folder_is_expanded(tmp_path):
     result = run(*GRID, "--out_dir=~/results", env={**os.environ, "HOME": str(tmp_path)})
     assert "OUT_DIR = '~/results'" in result.stdout
@@ -303,6 +311,7 @@ def test_a_home_folder_is_expanded(tmp_path):
     ["--system=ltv-constrained", "--backend=batched", "--x_max=1e-6"],
     ["--system=nonlinear", "--backend=ipopt", "--gamma=1e300"],  # IPOPT's OPT stops: the search direction vanishes
 ])
+@pytest.mark.script
 def test_a_failed_opt_is_flagged_and_counted(tmp_path, args):
     result = run("run_ltv_with_param_noise.py", *args, "--noise_types=disturbance", "--noise_strengths=0.1",
                  "--horizons=3", "--seeds=200,201",
@@ -315,6 +324,7 @@ def test_a_failed_opt_is_flagged_and_counted(tmp_path, args):
             "episodes" in result.stdout)
 
 
+@pytest.mark.script
 def test_ratios_that_print_alike_get_their_own_chunks(tmp_path):
     run("run_ltv_dynamic_regret_curve_analysis.py", "--horizon_ratios=0.5,0.50000001", "--episode_lengths=20",
         "--noise_types=disturbance", "--noise_strengths=0.1", f"--out_dir={tmp_path}")
@@ -322,6 +332,7 @@ def test_ratios_that_print_alike_get_their_own_chunks(tmp_path):
     assert table["horizon_ratio"].tolist() == [0.5, 0.50000001]
 
 
+@pytest.mark.script
 def test_the_lock_serialises_the_perturbation_analysis(tmp_path):
     with lock.FolderLock(tmp_path, "run_x.py").acquire():
         result = run("run_perturbation_analysis.py", f"--out_dir={tmp_path}", check=False)

@@ -8,7 +8,10 @@ docs/architecture.md draws the same layers; a test checks that it names every mo
 """
 
 import ast
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -155,3 +158,14 @@ def test_the_architecture_page_names_every_layer_and_module():
         missing = {m for m in expected if m not in listed_top
                    and not any(p.endswith("*") and m.startswith(p[:-1]) for p in listed_top)}
         assert not missing, f"docs/architecture.md, layer {name!r}: {sorted(missing)} not listed"
+
+
+@pytest.mark.script
+def test_the_tests_collect_without_torch_but_the_networks(tmp_path):
+    """Only the file that tests the network needs torch to be collected."""
+    (tmp_path / "sitecustomize.py").write_text("import sys\nsys.modules['torch'] = None  # import torch fails\n")
+    done = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n0", "-p", "no:cacheprovider"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    failed = sorted(set(re.findall(r"^ERROR (\S+)", done.stdout, re.M)))
+    assert failed == ["tests/test_nn_prediction.py"], done.stdout[-2000:]

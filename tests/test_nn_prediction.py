@@ -113,6 +113,7 @@ def _run(*args, check=True):
                           capture_output=True, text=True, check=check, timeout=300)
 
 
+@pytest.mark.script
 def test_short_run_end_to_end_is_deterministic_and_plots(tmp_path):
     args = ["--train_checkpoints=5,30", "--horizons=5,20", "--hidden=32", "--episode_length=20"]
     _run(*args, f"--out_dir={tmp_path}/a")
@@ -147,12 +148,14 @@ def test_short_run_end_to_end_is_deterministic_and_plots(tmp_path):
     ("--train_checkpoints=1000000000000", "TRAIN_CHECKPOINTS"),
     ("--torch_threads=0", "TORCH_THREADS"),
 ])
+@pytest.mark.script
 def test_bad_settings_exit_with_a_message_and_write_nothing(tmp_path, arg, constant):
     result = _run(arg, f"--out_dir={tmp_path}/out", check=False)
     assert result.returncode == 2 and constant in result.stderr and result.stderr.count("\n") == 1
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.script
 def test_ltv_sweeps_do_not_import_torch():
     code = ("import sys, run_ltv_with_param_noise, run_ltv_dynamic_regret_curve_analysis, "
             "run_ltv_ground_truth_parameters, plot_dynamic_regret, plot_per_step_error; "
@@ -232,6 +235,7 @@ def test_mkl_is_on_its_compatible_code_path_once_imported():
     assert nnp.mkl_code_path() == nnp.MKL_CBWR_COMPATIBLE
 
 
+@pytest.mark.script
 def test_training_after_mkl_ran_on_its_own_path_stops_naming_the_way_out():
     if nnp.mkl_service() is None:
         pytest.skip("this torch build has no MKL")
@@ -257,6 +261,7 @@ def _dispatch_levels(env):
     return out[0], int(out[1])
 
 
+@pytest.mark.script
 def test_training_gives_the_same_bytes_at_two_kernel_dispatch_levels(tmp_path):
     if nnp.mkl_service() is None:
         pytest.skip("this torch build has no MKL")

@@ -48,6 +48,7 @@ def test_regret_is_nonnegative_and_bounds_hold():
     assert np.all(m["regret"] >= -1e-6)
 
 
+@pytest.mark.script
 def test_nonlinear_sweep_end_to_end(tmp_path):
     from test_scripts import run
 

@@ -66,6 +66,7 @@ def reference(tmp_path_factory):
     return out
 
 
+@pytest.mark.script
 def test_two_workers_write_the_bytes_of_one(reference, tmp_path):
     result = run(GRID, "--workers=2", f"--out_dir={tmp_path}/grid")
     assert "dpp solves on 2 workers" in result.stderr and "chunks 6/6" in result.stderr  # the bar over chunks
@@ -75,6 +76,7 @@ def test_two_workers_write_the_bytes_of_one(reference, tmp_path):
     assert same_files(tmp_path / "curve_2", tmp_path / "curve_1")
 
 
+@pytest.mark.script
 def test_a_worker_killed_mid_sweep_changes_no_byte(reference, tmp_path):
     process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
     wait_for_chunk(process, tmp_path)  # five chunks to go: both workers are busy
@@ -90,6 +92,7 @@ def test_a_worker_killed_mid_sweep_changes_no_byte(reference, tmp_path):
     lambda process: process.send_signal(signal.SIGTERM),  # kill <pid>
     lambda process: os.killpg(process.pid, signal.SIGINT),  # Ctrl-C: every process of the command, workers too
 ], ids=["SIGTERM", "Ctrl-C"])
+@pytest.mark.script
 def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference, tmp_path, stop):
     process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
     wait_for_chunk(process, tmp_path)
@@ -106,6 +109,7 @@ def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference,
     assert same_files(tmp_path, reference)
 
 
+@pytest.mark.script
 def test_the_workers_of_a_running_scheduler_write_the_same_bytes(reference, tmp_path):
     from distributed import LocalCluster
 
@@ -129,6 +133,7 @@ def _free_port():
     (["--scheduler=not an address"], "SCHEDULER"),
     (["--workers=2", "--scheduler=tcp://127.0.0.1:{port}"], "WORKERS"),
 ])
+@pytest.mark.script
 def test_bad_parallel_settings_are_refused_in_one_line_before_any_work(tmp_path, args, constant):
     port = _free_port()
     result = run(GRID, *(a.format(port=port) for a in args), f"--out_dir={tmp_path}/out", check=False)
@@ -174,6 +179,7 @@ def documented_reference(tmp_path_factory):
 
 
 @pytest.mark.parametrize("worker_pythonpath", [False, True], ids=["no PYTHONPATH", "worker PYTHONPATH=repository"])
+@pytest.mark.script
 def test_a_cluster_started_as_documented_from_elsewhere_writes_the_bytes_of_one_process(
         documented_reference, tmp_path, worker_pythonpath):
     """docs/speed.md's commands, scheduler and worker in a folder outside the repository, no PYTHONPATH for the
@@ -201,6 +207,7 @@ def test_a_cluster_started_as_documented_from_elsewhere_writes_the_bytes_of_one_
     assert same_files(out, documented_reference)
 
 
+@pytest.mark.script
 def test_a_system_the_workers_cannot_import_is_refused_in_one_line_before_any_work(tmp_path):
     """A SYSTEM module in the folder the script runs from, not in the repository: the probe task fails on a worker."""
     from distributed import LocalCluster

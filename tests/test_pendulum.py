@@ -83,6 +83,7 @@ def test_online_mpc_applies_the_torque_respects_the_bound_and_has_nonnegative_re
         np.testing.assert_allclose(x, rollout.x[1, 1, 0, -1], atol=1e-12)
 
 
+@pytest.mark.script
 def test_pendulum_sweeps_end_to_end(tmp_path):
     from test_scripts import run
 

@@ -101,6 +101,7 @@ def test_implied_constant():
     assert np.isnan(pa.implied_constant(0.0, 4.0, 0.0))
 
 
+@pytest.mark.script
 def test_run_and_plot_scripts_end_to_end(tmp_path):
     def run(script, *args):
         return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=ROOT, check=True,

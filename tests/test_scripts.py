@@ -68,6 +68,7 @@ def test_curve_script_writes_one_row_per_episode(data):
     assert (table["regret"] >= -1e-9).all()
 
 
+@pytest.mark.script
 def test_plot_scripts_render_every_figure(data, tmp_path):
     none = tmp_path / "none"  # only the tiny sweeps: not the repository's data folders
     run("plot_dynamic_regret.py", f"--param_noise_dir={data}/param_noise", f"--regret_curve_dir={data}/regret_curve",
@@ -175,6 +176,7 @@ def test_plot_scripts_refuse_an_empty_folder_name(capsys, script, arg, constant)
     assert f"{constant}: a folder name is empty" in err
 
 
+@pytest.mark.script
 def test_every_plot_script_names_the_run_script_of_a_missing_folder(tmp_path):
     none = tmp_path / "none"
     for script, arg, producer in [("plot_per_step_error.py", "--param_noise_dir", "run_ltv_with_param_noise.py"),
@@ -188,6 +190,7 @@ def test_every_plot_script_names_the_run_script_of_a_missing_folder(tmp_path):
     assert not (tmp_path / "fig").exists()
 
 
+@pytest.mark.script
 def test_cvxpy_backend_gives_the_same_table(tmp_path):
     args = ["--noise_types=disturbance", "--noise_strengths=0.1", "--horizons=4", "--seeds=200",
             "--episode_length=12"]
@@ -234,6 +237,7 @@ def test_cvxpy_backend_gives_the_same_table(tmp_path):
     ("benchmark.py", "--thread_counts=-1", "THREAD_COUNTS"),
     ("benchmark.py", "--thread_steps=0", "THREAD_STEPS"),
 ])
+@pytest.mark.script
 def test_bad_settings_exit_with_a_message_and_write_nothing(tmp_path, script, arg, constant):
     out = tmp_path / "out"
     target = "--figure_dir" if script.startswith("plot_") else "--out_dir"
@@ -275,6 +279,7 @@ def _interrupted_run(out, stop):
 
 
 @pytest.mark.parametrize("stop, returncode", [(lambda p: p.kill(), -9), (lambda p: p.terminate(), 130)])
+@pytest.mark.script
 def test_interrupted_sweep_resumes_to_the_uninterrupted_table(tmp_path, stop, returncode):
     run(*SMALL_CVXPY, f"--out_dir={tmp_path}/reference")
     code, stderr = _interrupted_run(tmp_path / "killed", stop)
@@ -291,6 +296,7 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_table(tmp_path, stop, re
     assert sorted(p.name for p in (tmp_path / "killed").iterdir()) == ["results.csv", "settings.json", "trajectories.npz"]
 
 
+@pytest.mark.script
 def test_rerun_with_other_settings_is_refused_unless_fresh(tmp_path):
     args = ["run_ltv_with_param_noise.py", "--noise_strengths=0.1", "--horizons=3", "--episode_length=10",
             f"--out_dir={tmp_path}"]
@@ -310,6 +316,7 @@ def test_rerun_with_other_settings_is_refused_unless_fresh(tmp_path):
     ("run_ltv_with_param_noise.py", ["--noise_strengths=0.1", "--horizons=3", "--episode_length=10"]),
     ("run_ltv_dynamic_regret_curve_analysis.py", ["--episode_lengths=20", "--noise_strengths=0.1"]),
 ])
+@pytest.mark.script
 def test_settings_file_round_trips(tmp_path, script, args):
     import importlib
     module = importlib.import_module(script[:-3])
@@ -328,6 +335,7 @@ def test_nothing_uses_pickle():
     assert files and offenders == []
 
 
+@pytest.mark.script
 def test_constrained_sweep_records_its_system_and_solver_counts(tmp_path):
     args = ["run_ltv_with_param_noise.py", "--system=ltv-constrained", "--backend=dpp", "--noise_strengths=0.1",
             "--horizons=3", "--seeds=200", "--episode_length=10"]
@@ -342,6 +350,7 @@ def test_constrained_sweep_records_its_system_and_solver_counts(tmp_path):
     assert refused.returncode == 2 and "needs --backend=dpp" in refused.stderr
 
 
+@pytest.mark.script
 def test_regret_against_u_max_and_gamma(tmp_path):
     common = ["--noise_strengths=0,0.1", "--horizons=3", "--seeds=200", "--episode_length=12"]
     run("run_regret_vs_system.py", "--values=0.3,inf", *common, f"--out_dir={tmp_path}/u")

@@ -69,6 +69,7 @@ def test_a_module_with_a_bad_part_is_refused_naming_the_part(monkeypatch, part, 
         experiment.system_module({"SYSTEM": "fake_system"})
 
 
+@pytest.mark.script
 def test_a_system_module_without_run_online_is_refused_before_any_work(tmp_path):
     """A module in the current folder, run from there: refused with one line naming system and part."""
     (tmp_path / "half_rooms.py").write_text(
@@ -87,6 +88,7 @@ def test_a_system_module_without_run_online_is_refused_before_any_work(tmp_path)
     ("broken_syntax", "SyntaxError"),
     ("ltv_constrained", "No module named 'ltv_constrained'"),
 ])
+@pytest.mark.script
 def test_an_unknown_or_unimportable_system_is_refused_with_one_line(tmp_path, name, why):
     (tmp_path / "broken_syntax.py").write_text("def make_system(s, T)\n    return None\n")
     result = run(GRID, f"--system={name}", f"--out_dir={tmp_path}/out", cwd=tmp_path)
@@ -95,6 +97,7 @@ def test_an_unknown_or_unimportable_system_is_refused_with_one_line(tmp_path, na
     assert why in result.stderr and not (tmp_path / "out").exists()
 
 
+@pytest.mark.script
 def test_the_example_system_runs_end_to_end_through_the_grid_script(tmp_path):
     result = run(GRID, "--system=examples.two_rooms", *TINY, f"--out_dir={tmp_path}/rooms")
     assert result.returncode == 0, result.stderr
@@ -123,6 +126,7 @@ def test_the_example_system_runs_end_to_end_through_the_grid_script(tmp_path):
                        "from w, m = 1 from B), got [2, 2, 2]"),
     ("Q = np.zeros((T + 1, 3, 3))", "error: SYSTEM 'bad_rooms': its data are inconsistent: Q must have shape [3, 2, 2]"),
 ])
+@pytest.mark.script
 def test_data_of_inconsistent_shapes_are_refused_before_any_work(tmp_path, change, message):
     """A user's system whose data do not fit: one line naming the system and the field."""
     source = (ROOT / "examples/two_rooms.py").read_text().replace(
@@ -135,6 +139,7 @@ def test_data_of_inconsistent_shapes_are_refused_before_any_work(tmp_path, chang
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.script
 def test_the_example_system_refuses_what_it_does_not_define(tmp_path):
     result = run(GRID, "--system=examples.two_rooms", "--variant=paper-text", f"--out_dir={tmp_path}/out")
     assert result.returncode == 2 and result.stderr.startswith("error: VARIANT:") and result.stderr.count("\n") == 1
