@@ -1,4 +1,10 @@
 # `make figures` sets up .venv and regenerates every result and figure; `make test` runs the tests.
+#
+# A graph over the studies' outputs: a study is its folder's settings.json (written last), a plot
+# script's figures a stamp in figures/. `make figures` runs only what is missing or older than
+# what it is made from (its script, the library, the folders it reads), and `make -j2 figures`
+# runs independent studies at once, with the same bytes. A remade study starts afresh
+# (--fresh=True); one that was interrupted resumes. The long studies' settings are presets/*.txt.
 PYTHON := .venv/bin/python
 
 .PHONY: figures data systems adaptive asymptotics docs test test-fast benchmark clean
@@ -8,98 +14,144 @@ PYTHON := .venv/bin/python
 	$(PYTHON) -m pip install --quiet -r requirements.txt
 	touch $@
 
-data: .venv/installed
-	$(PYTHON) run_ltv_ground_truth_parameters.py
-	$(PYTHON) run_ltv_with_param_noise.py
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=zero --out_dir=data/regret_curve_zero
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --terminal_cost=dare --out_dir=data/regret_curve_dare
-	$(PYTHON) run_ltv_with_nn_predictions.py
-	$(PYTHON) run_perturbation_analysis.py
-	$(PYTHON) run_regret_vs_system.py
-	$(PYTHON) run_regret_vs_system.py --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=data/regret_vs_gamma
-	$(PYTHON) run_best_horizon.py
-	$(PYTHON) run_adaptive_horizon.py
-	$(PYTHON) run_adaptive_horizon.py --episode_length=1000000 --out_dir=data/adaptive_horizon_1e6
+# What every study is made from: the modules below the scripts (docs/architecture.md) and the packages.
+LIBRARY := ltv_system.py mpc.py nn_prediction.py experiment.py plotting.py \
+	$(wildcard harness/*.py dynamics/*.py solvers/*.py predictions/*.py controllers/*.py metrics/*.py systems/*.py) \
+	.venv/installed
+# A study whose settings.json exists but is older than what it is made from is remade from nothing.
+FRESH = $(if $(wildcard $@),--fresh=True)
+# A plot's stamp: written when its figures are.
+STAMP = @mkdir -p figures && touch $@
 
-figures: data
-	$(PYTHON) plot_dynamic_regret.py
-	$(PYTHON) plot_per_step_error.py
-	$(PYTHON) plot_perturbation_analysis.py
-	$(PYTHON) plot_best_horizon.py
-	$(PYTHON) plot_adaptive_horizon.py
+# --- the studies of `make figures` --------------------------------------------------------------
 
-# The grid and curve studies of the constrained, nonlinear and pendulum systems, and their figures
-# beside the LTV ones, with the batched interior-point backend (qp_batched; the DPP and IPOPT backends
-# give the same inputs to 1e-6 and 1e-5, and took 106 minutes for these six studies here). Each sweep
-# runs its chunks on one Dask worker per core (WORKERS = 0: see harness/parallel.py).
-systems: data
-	$(PYTHON) run_ltv_with_param_noise.py --system=ltv-constrained --backend=batched --out_dir=data/param_noise_constrained
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=ltv-constrained --backend=batched --out_dir=data/regret_curve_constrained
-	$(PYTHON) run_ltv_with_param_noise.py --system=nonlinear --backend=batched --out_dir=data/param_noise_nonlinear
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=nonlinear --backend=batched --out_dir=data/regret_curve_nonlinear
-	$(PYTHON) run_ltv_with_param_noise.py --system=pendulum --backend=batched --out_dir=data/param_noise_pendulum
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --system=pendulum --backend=batched --out_dir=data/regret_curve_pendulum
-	$(PYTHON) run_perturbation_analysis.py
-	$(PYTHON) plot_dynamic_regret.py
-	$(PYTHON) plot_perturbation_analysis.py
+data/offline/settings.json: run_ltv_ground_truth_parameters.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/param_noise/settings.json: run_ltv_with_param_noise.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/regret_curve/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/regret_curve_zero/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY)
+	$(PYTHON) $< --terminal_cost=zero --out_dir=$(@D) $(FRESH)
+data/regret_curve_dare/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY)
+	$(PYTHON) $< --terminal_cost=dare --out_dir=$(@D) $(FRESH)
+data/nn_prediction/settings.json: run_ltv_with_nn_predictions.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/regret_vs_u_max/settings.json: run_regret_vs_system.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/regret_vs_gamma/settings.json: run_regret_vs_system.py $(LIBRARY)
+	$(PYTHON) $< --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=$(@D) $(FRESH)
+data/best_horizon/settings.json: run_best_horizon.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon/settings.json: run_adaptive_horizon.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_1e6/settings.json: run_adaptive_horizon.py $(LIBRARY)
+	$(PYTHON) $< --episode_length=1000000 --out_dir=$(@D) $(FRESH)
 
-# Long episodes: the assumption check, the curves to T = 10,000 of the published and bounded variants
-# (k = 0.1 T, 0.5 T, T; disturbance errors, eps = 0.1; six noise seeds) and their figure. Not part of
-# `figures`: the two curves took 14 and 13 minutes of wall time here (two cores shared with other work).
-ASYMPTOTICS_CURVE := --horizon_ratios=0.1,0.5,1.0 --episode_lengths=200,400,800,1600,3200,6400,10000 \
-	--noise_seeds=200,201,202,203,204,205 --noise_types=disturbance --noise_strengths=0.1
+# The theory's constants read the grid and the curves, and the systems' curves once `make systems` made them.
+SYSTEM_CURVES := data/regret_curve_constrained data/regret_curve_nonlinear data/regret_curve_pendulum
+CURVES := data/regret_curve data/regret_curve_zero data/regret_curve_dare
+data/perturbation/settings.json: run_perturbation_analysis.py $(LIBRARY) data/param_noise/settings.json \
+		$(CURVES:%=%/settings.json) $(wildcard $(SYSTEM_CURVES:%=%/settings.json))
+	$(PYTHON) $< --out_dir=$(@D)
 
-# Errors that shrink, eps (1 + t)^-beta, on the bounded variant with k = T (20 s each here).
-DECAYING_CURVE := --horizon_ratios=1.0 --episode_lengths=200,400,800,1600,3200 --noise_seeds=200,201,202,203,204 \
-	--noise_types=disturbance --noise_strengths=0.1
+STUDIES := offline param_noise regret_curve regret_curve_zero regret_curve_dare nn_prediction perturbation \
+	regret_vs_u_max regret_vs_gamma best_horizon adaptive_horizon adaptive_horizon_1e6
+data: $(STUDIES:%=data/%/settings.json)
 
-# The adaptive-horizon study on the paper's system: every horizon 1..100, 25 noise strengths, 20 seeds,
-# both noise settings, with the paper's iid errors and with a change of regime (4 minutes each here).
-PAPER_ADAPTIVE := --system=ltv --terminal_cost=myopic --noise_types=disturbance,full \
-	--controllers=fixed,best-fixed,averaged,corrected --horizons=$(shell seq -s, 1 100) --episode_length=100 \
-	--noise_strengths=0.001,0.00133,0.00178,0.00237,0.00316,0.00422,0.00562,0.0075,0.01,0.0133,0.0178,0.0237,0.0316,0.0422,0.0562,0.075,0.1,0.133,0.178,0.237,0.316,0.422,0.562,0.75,1.0 \
-	--seeds=$(shell seq -s, 200 219) --system_seed=100
+# --- the figures --------------------------------------------------------------------------------
 
-# The same with the errors of the GAPS/BAPS code, which accumulate along the window (disturbance errors only).
-comma := ,
-PAPER_CUMULATIVE := $(subst --noise_types=disturbance$(comma)full,--noise_types=disturbance,$(PAPER_ADAPTIVE))
+# The folders a plot reads if they are there (made by the longer targets below).
+SYSTEM_GRIDS := data/param_noise_constrained data/param_noise_nonlinear data/param_noise_pendulum
+PAPER_ADAPTIVE := data/adaptive_horizon_ltv data/adaptive_horizon_ltv_regime data/adaptive_horizon_ltv_growing \
+	data/adaptive_horizon_ltv_decaying data/adaptive_horizon_ltv_cumulative data/adaptive_horizon_ltv_published \
+	data/adaptive_horizon_ltv_published_cumulative data/adaptive_horizon_network
+optional = $(wildcard $(1:%=%/settings.json))
 
-# The published methods on the paper's system (their window form, adaptive_varying) beside the fixed horizons and our
-# rules: 5 episodes per seed, each controller keeping what it learned, disturbance errors (iid and cumulative).
-PAPER_PUBLISHED := --system=ltv --terminal_cost=myopic --noise_types=disturbance \
-	--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda \
-	--horizons=$(shell seq -s, 1 100) --episode_length=100 --episodes=5 --noise_strengths=0.001,0.01,0.1,0.316,1.0 \
-	--seeds=$(shell seq -s, 200 219) --system_seed=100
+figures/.plot_dynamic_regret: plot_dynamic_regret.py $(LIBRARY) data/param_noise/settings.json \
+		data/regret_curve/settings.json data/nn_prediction/settings.json data/regret_vs_u_max/settings.json \
+		data/regret_vs_gamma/settings.json $(call optional,$(SYSTEM_GRIDS) $(SYSTEM_CURVES))
+	$(PYTHON) $<
+	$(STAMP)
+figures/.plot_per_step_error: plot_per_step_error.py $(LIBRARY) data/param_noise/settings.json \
+		$(call optional,$(SYSTEM_GRIDS))
+	$(PYTHON) $<
+	$(STAMP)
+figures/.plot_perturbation_analysis: plot_perturbation_analysis.py $(LIBRARY) data/perturbation/settings.json
+	$(PYTHON) $<
+	$(STAMP)
+figures/.plot_best_horizon: plot_best_horizon.py $(LIBRARY) data/best_horizon/settings.json
+	$(PYTHON) $<
+	$(STAMP)
+figures/.plot_adaptive_horizon: plot_adaptive_horizon.py $(LIBRARY) data/adaptive_horizon/settings.json \
+		data/adaptive_horizon_1e6/settings.json $(call optional,$(PAPER_ADAPTIVE))
+	$(PYTHON) $<
+	$(STAMP)
 
-# The same with the predictions of the network of data/nn_prediction (made by `data`), one episode per checkpoint.
-NETWORK_ADAPTIVE := --predictions=network --network_dir=data/nn_prediction --system=ltv --terminal_cost=myopic \
-	--controllers=fixed,best-fixed,bootstrap-horizon --horizons=$(shell seq -s, 1 100) --episode_length=100 \
-	--system_seed=100
+PLOTS := dynamic_regret per_step_error perturbation_analysis best_horizon adaptive_horizon
+figures: data $(PLOTS:%=figures/.plot_%)
 
-adaptive: data
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=iid --out_dir=data/adaptive_horizon_ltv
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=regime --out_dir=data/adaptive_horizon_ltv_regime
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=growing:0.5 --out_dir=data/adaptive_horizon_ltv_growing
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_ADAPTIVE) --noise_model=decaying:0.5 --out_dir=data/adaptive_horizon_ltv_decaying
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_CUMULATIVE) --noise_model=cumulative --out_dir=data/adaptive_horizon_ltv_cumulative
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_PUBLISHED) --noise_model=iid --out_dir=data/adaptive_horizon_ltv_published
-	$(PYTHON) run_adaptive_horizon.py $(PAPER_PUBLISHED) --noise_model=cumulative \
-		--out_dir=data/adaptive_horizon_ltv_published_cumulative
-	$(PYTHON) run_adaptive_horizon.py $(NETWORK_ADAPTIVE) --out_dir=data/adaptive_horizon_network
-	$(PYTHON) plot_adaptive_horizon.py
+# --- the constrained, nonlinear and pendulum studies --------------------------------------------
 
-asymptotics: .venv/installed
-	$(PYTHON) run_assumption_check.py
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --variant=published $(ASYMPTOTICS_CURVE) --out_dir=data/asymptotics_published
-	$(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --variant=bounded $(ASYMPTOTICS_CURVE) --out_dir=data/asymptotics_bounded
-	for beta in 0.25 0.5 0.75; do $(PYTHON) run_ltv_dynamic_regret_curve_analysis.py --variant=bounded \
-		--noise_model=decaying:$$beta $(DECAYING_CURVE) --out_dir=data/asymptotics_decaying_$$beta || exit 1; done
-	$(PYTHON) plot_asymptotics.py
+# Their grid and curve studies with the batched interior-point backend (solvers/qp_batched.py; the DPP
+# and IPOPT backends give the same inputs to 1e-6 and 1e-5, in far longer: docs/speed.md), each sweep
+# on one Dask worker per core (WORKERS = 0: see harness/parallel.py); then the theory's constants and
+# the figures again, with them.
+data/param_noise_%/settings.json: run_ltv_with_param_noise.py $(LIBRARY)
+	$(PYTHON) $< --system=$(subst constrained,ltv-constrained,$*) --backend=batched --out_dir=$(@D) $(FRESH)
+data/regret_curve_%/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY)
+	$(PYTHON) $< --system=$(subst constrained,ltv-constrained,$*) --backend=batched --out_dir=$(@D) $(FRESH)
+
+systems: $(SYSTEM_GRIDS:%=%/settings.json) $(SYSTEM_CURVES:%=%/settings.json)
+	$(MAKE) figures
+
+# --- the adaptive-horizon studies of the paper's system (presets/paper_*.txt, network_adaptive.txt) --
+
+data/adaptive_horizon_ltv/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_adaptive.txt
+	$(PYTHON) $< --preset=paper_adaptive --noise_model=iid --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_regime/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_adaptive.txt
+	$(PYTHON) $< --preset=paper_adaptive --noise_model=regime --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_growing/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_adaptive.txt
+	$(PYTHON) $< --preset=paper_adaptive --noise_model=growing:0.5 --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_decaying/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_adaptive.txt
+	$(PYTHON) $< --preset=paper_adaptive --noise_model=decaying:0.5 --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_cumulative/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_cumulative.txt \
+		presets/paper_adaptive.txt
+	$(PYTHON) $< --preset=paper_cumulative --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_published/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/paper_published.txt
+	$(PYTHON) $< --preset=paper_published --noise_model=iid --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_ltv_published_cumulative/settings.json: run_adaptive_horizon.py $(LIBRARY) \
+		presets/paper_published.txt
+	$(PYTHON) $< --preset=paper_published --noise_model=cumulative --out_dir=$(@D) $(FRESH)
+data/adaptive_horizon_network/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/network_adaptive.txt \
+		data/nn_prediction/settings.json
+	$(PYTHON) $< --preset=network_adaptive --out_dir=$(@D) $(FRESH)
+
+adaptive: $(PAPER_ADAPTIVE:%=%/settings.json)
+	$(MAKE) figures
+
+# --- long episodes (not part of `figures`) ------------------------------------------------------
+
+# The assumption check, the curves to T = 10,000 of the published and bounded variants
+# (presets/asymptotics_curve.txt) and errors that shrink (presets/decaying_curve.txt), and their figure.
+data/assumptions/settings.json: run_assumption_check.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D)
+data/asymptotics_%/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY) presets/asymptotics_curve.txt
+	$(PYTHON) $< --preset=asymptotics_curve --variant=$* --out_dir=$(@D) $(FRESH)
+data/asymptotics_decaying_%/settings.json: run_ltv_dynamic_regret_curve_analysis.py $(LIBRARY) \
+		presets/decaying_curve.txt
+	$(PYTHON) $< --preset=decaying_curve --noise_model=decaying:$* --out_dir=$(@D) $(FRESH)
+
+ASYMPTOTICS := assumptions asymptotics_published asymptotics_bounded asymptotics_decaying_0.25 \
+	asymptotics_decaying_0.5 asymptotics_decaying_0.75
+figures/.plot_asymptotics: plot_asymptotics.py $(LIBRARY) $(ASYMPTOTICS:%=data/%/settings.json)
+	$(PYTHON) $<
+	$(STAMP)
+asymptotics: figures/.plot_asymptotics
 
 # The README's figures (docs/figures/) redrawn from the current code, and the tables of docs/
 # checked against the data (make_docs.py exits 1 naming a table that differs).
-docs: figures adaptive
+docs: adaptive
 	$(PYTHON) make_docs.py
 
 test: .venv/installed

@@ -54,8 +54,7 @@ def validate(s):
 
 
 def _producer(folder):
-    return (f"run_ltv_dynamic_regret_curve_analysis.py --variant=<the folder's> <the Makefile's ASYMPTOTICS_CURVE> "
-            f"--out_dir={folder}` or `make asymptotics")
+    return store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", folder, "asymptotics")
 
 
 def _clipped(ax, x, y, colour, label):

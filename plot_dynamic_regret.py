@@ -189,7 +189,7 @@ def main(argv=None):
                (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", _CURVE_COLUMNS, plot_curves),
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", _NN_COLUMNS, plot_nn)]
     # A producer is the command after `python `; the ones below close it and name the Makefile target.
-    sources += [(folder, f"run_regret_vs_system.py --out_dir={folder}` with the Makefile's settings, or `make data",
+    sources += [(folder, store.makefile_command("run_regret_vs_system.py", folder, "data"),
                  _SWEEP_COLUMNS, plot_system_sweep) for folder in s["SYSTEM_SWEEP_DIRS"]]
     sources += [(folder, store.makefile_command("run_ltv_with_param_noise.py", folder, "systems"),
                  _GRID_COLUMNS, plot_heatmaps) for folder in s["SYSTEM_GRID_DIRS"]]

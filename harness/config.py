@@ -7,7 +7,13 @@ collects them and applies overrides given as ``--name=value``:
 - the value a Python literal (``0.1``, ``(10, 20)``, ``True``), a comma makes a tuple
   (``--horizons=10,20``), a bare word is a string (``--backend=cvxpy``);
 - the type must match the constant's: an int may stand for a float, a scalar given for a tuple
-  constant becomes a 1-tuple, and a string constant takes the text as it is.
+  constant becomes a 1-tuple, and a string constant takes the text as it is;
+- ``A..B`` (two integers) is the tuple of the integers from A to B, both included
+  (``--horizons=1..100``).
+
+``--preset=NAME`` stands for the overrides written in ``presets/NAME.txt`` (or in the file NAME, a
+path ending in ``.txt``), one ``--name=value`` a line, ``#`` starting a comment; a preset may name
+another. Overrides after it replace its values. The long studies of the Makefile are presets.
 
 A bad setting is a :class:`ConfigError` (a ``ValueError``): ``configure`` prints it as one line
 and exits with status 2 before any work. A plug-in (a system, say) refuses a setting by raising
@@ -20,7 +26,12 @@ import ast
 import importlib
 import math
 import os
+import re
 import sys
+from pathlib import Path
+
+PRESETS = Path(__file__).resolve().parents[1] / "presets"  # the presets of --preset=NAME
+_RANGE = re.compile(r"^\s*(-?\d+)\.\.(-?\d+)\s*$")  # A..B: the integers from A to B
 
 
 class ConfigError(ValueError):
@@ -42,6 +53,9 @@ def _literal(text):
 
 
 def _parse(text):
+    bounds = _RANGE.match(text)
+    if bounds:
+        return tuple(range(int(bounds[1]), int(bounds[2]) + 1))
     value = _literal(text)
     if isinstance(value, str) and "," in text:
         value = tuple(_literal(item.strip()) for item in text.split(","))
@@ -75,22 +89,53 @@ def _coerce(name, value, default, text):
     raise ConfigError(f"{flag}: expected {type(default).__name__}, got {text!r}")
 
 
-def parse_overrides(defaults, argv):
-    """Settings ``defaults`` (name -> value) with the ``--name=value`` overrides of ``argv`` applied."""
-    settings = dict(defaults)
+def preset_path(name):
+    """The file of preset ``name``: ``presets/<name>.txt``, or ``name`` itself if it is a path ending in .txt."""
+    return Path(os.path.expanduser(name)) if name.endswith(".txt") else PRESETS / f"{name}.txt"
+
+
+def expand_presets(argv, _open=()):
+    """``argv`` with every ``--preset=NAME`` replaced by the overrides of its file, as
+    ``(argument, origin)`` pairs (origin: the preset file, or None for the command line)."""
+    expanded = []
     for arg in argv:
+        if not arg.startswith("--preset="):
+            expanded.append((arg, _open[-1] if _open else None))
+            continue
+        name = arg.split("=", 1)[1]
+        path = preset_path(name)
+        if not path.is_file():
+            known = ", ".join(sorted(p.stem for p in PRESETS.glob("*.txt")))
+            raise ConfigError(f"--preset={name}: {path} does not exist; the presets are {known}, "
+                              "or give the path of a .txt file")
+        if str(path) in _open:
+            raise ConfigError(f"--preset={name}: {path} names itself, through {', '.join(_open)}")
+        lines = [line.split("#", 1)[0].strip() for line in path.read_text().splitlines()]
+        expanded += expand_presets([line for line in lines if line], _open + (str(path),))
+    return expanded
+
+
+def parse_overrides(defaults, argv):
+    """Settings ``defaults`` (name -> value) with the ``--name=value`` overrides of ``argv`` applied
+    (``--preset=NAME`` expanded first)."""
+    settings = dict(defaults)
+    for arg, origin in expand_presets(argv):
+        where = f" (in {origin})" if origin else ""
         if arg in ("-h", "--help"):
             lines = [f"  --{name.lower()}={value!r}" for name, value in defaults.items()]
             print("settings (override with --name=value):\n" + "\n".join(lines))
             raise SystemExit(0)
         if not arg.startswith("--") or "=" not in arg:
-            raise ConfigError(f"arguments must look like --name=value, got {arg!r}")
+            raise ConfigError(f"arguments must look like --name=value, got {arg!r}{where}")
         key, text = arg[2:].split("=", 1)
         name = key.replace("-", "_").upper()
         if name not in defaults:
-            raise ConfigError(f"--{key}: unknown setting; known: {', '.join(n.lower() for n in defaults)}")
-        settings[name] = _coerce(name, _parse(text), defaults[name], text)
-        print(f"override: {name} = {settings[name]!r}")
+            raise ConfigError(f"--{key}{where}: unknown setting; known: {', '.join(n.lower() for n in defaults)}")
+        try:
+            settings[name] = _coerce(name, _parse(text), defaults[name], text)
+        except ConfigError as error:
+            raise ConfigError(f"{error}{where}") from None
+        print(f"override: {name} = {settings[name]!r}{where}")
     return settings
 
 
@@ -106,7 +151,7 @@ def configure(namespace, argv=None, validate=None, defaults=None):
     try:
         settings = check_folders(parse_overrides(constants(namespace), argv))
         if defaults is not None:
-            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper() for arg in argv if "=" in arg}
+            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper() for arg, _ in expand_presets(argv) if "=" in arg}
             values, what = defaults(settings)
             for name, value in values.items():
                 if name in settings and name not in given:

@@ -18,6 +18,7 @@ import itertools
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import uuid
@@ -220,18 +221,16 @@ def read_arrays(folder, names, rows, producer):
 def makefile_command(script, folder, target):
     """The producer (command after ``python ``) of a results ``folder`` that a Makefile ``target`` makes.
 
-    The Makefile's own line for that folder when it has one (the exact settings that made it),
-    else the script with the settings to fill in; either way followed by the target, in the
-    backtick form that :func:`read_table` closes.
+    When the Makefile has a rule for the folder (``<folder>/settings.json``, by name or by pattern),
+    that rule is the exact way to make it; else the script with the settings to fill in and the
+    target. Either way in the backtick form that :func:`read_table` closes.
     """
     makefile = ROOT / "Makefile"
+    wanted = f"{folder}/settings.json"
     for line in makefile.read_text().splitlines() if makefile.is_file() else ():
-        words = line.split()
-        if script in words and f"--out_dir={folder}" in words:
-            command = words[words.index(script):]
-            if any("$(" in word for word in command):  # settings in Makefile variables: name the target's
-                return f"{script} <the settings of the Makefile's {target} target> --out_dir={folder}` or `make {target}"
-            return f"{' '.join(command)}` or `make {target}"
+        rule = line.split(":", 1)[0].strip() if ":" in line and not line.startswith(("\t", "#")) else ""
+        if rule.endswith("/settings.json") and re.fullmatch(re.escape(rule).replace("%", ".+"), wanted):
+            return f"{script} <the settings of its Makefile rule> --out_dir={folder}` or `make {wanted}"
     return f"{script} --system=<its system> --backend=<its backend> --out_dir={folder}` or `make {target}"
 
 

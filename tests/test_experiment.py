@@ -1,5 +1,6 @@
 """Command-line overrides, settings files and atomic writes."""
 
+import importlib
 import math
 
 import pandas as pd
@@ -107,12 +108,53 @@ def test_a_complete_table_holds_every_combination_of_its_settings_once(tmp_path)
 
 
 def test_the_command_of_a_system_folder_is_the_makefiles():
-    """A missing folder of `make systems` is reported with the exact command that makes it."""
+    """A missing folder of the Makefile is reported with the make command that makes it."""
     command = store.makefile_command("run_ltv_with_param_noise.py", "data/param_noise_pendulum", "systems")
-    assert command == ("run_ltv_with_param_noise.py --system=pendulum --backend=batched "
-                       "--out_dir=data/param_noise_pendulum` or `make systems")
+    assert command == ("run_ltv_with_param_noise.py <the settings of its Makefile rule> "
+                       "--out_dir=data/param_noise_pendulum` or `make data/param_noise_pendulum/settings.json")
     other = store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
     assert other.startswith("run_ltv_dynamic_regret_curve_analysis.py --system=<its system>")
-    variables = store.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
-    assert variables == ("run_adaptive_horizon.py <the settings of the Makefile's adaptive target> "
-                         "--out_dir=data/adaptive_horizon_ltv` or `make adaptive")
+    assert other.endswith("` or `make systems")
+    preset = store.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
+    assert preset.endswith("--out_dir=data/adaptive_horizon_ltv` or `make data/adaptive_horizon_ltv/settings.json")
+
+
+def test_a_range_stands_for_its_integers():
+    settings = config.parse_overrides({"HORIZONS": (10,), "SEEDS": (0,)}, ["--horizons=1..5", "--seeds=200..200"])
+    assert settings["HORIZONS"] == (1, 2, 3, 4, 5) and settings["SEEDS"] == (200,)
+
+
+def test_a_preset_is_its_overrides_and_later_ones_replace_them(tmp_path, capsys):
+    defaults = {"HORIZONS": (10,), "SEEDS": (0,), "BACKEND": "riccati"}
+    base, nested = tmp_path / "base.txt", tmp_path / "nested.txt"
+    base.write_text("# a comment line\n--horizons=1..3  # the first three\n\n--backend=dpp\n")
+    nested.write_text(f"--preset={base}\n--seeds=7,8\n")
+    settings = config.parse_overrides(defaults, [f"--preset={nested}", "--horizons=4"])
+    assert settings == {"HORIZONS": (4,), "SEEDS": (7, 8), "BACKEND": "dpp"}
+    assert f"override: BACKEND = 'dpp' (in {base})" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("lines, match", [
+    ("--horizon=3\n", r"--horizon \(in .*bad.txt\): unknown setting"),
+    ("--horizons=x\n", r"--horizons: expected int, got 'x' \(in .*bad.txt\)"),
+    ("horizons=3\n", r"must look like --name=value, got 'horizons=3' \(in .*bad.txt\)"),
+    ("--preset={path}\n", "names itself"),
+])
+def test_a_bad_preset_is_named_in_the_refusal(tmp_path, lines, match):
+    path = tmp_path / "bad.txt"
+    path.write_text(lines.format(path=path))
+    with pytest.raises(config.ConfigError, match=match):
+        config.parse_overrides({"HORIZONS": (10,)}, [f"--preset={path}"])
+
+
+def test_an_unknown_preset_lists_the_presets():
+    with pytest.raises(config.ConfigError, match=r"--preset=nope: .*nope.txt does not exist; the presets are .*paper_adaptive"):
+        config.parse_overrides({"HORIZONS": (10,)}, ["--preset=nope"])
+
+
+def test_every_preset_of_the_repository_is_a_valid_setting_of_its_script():
+    """Each preset names its script in its first comment line; its settings parse for that script."""
+    for path in sorted(config.PRESETS.glob("*.txt")):
+        script = path.read_text().split(":", 1)[0].removeprefix("# ")
+        module = importlib.import_module(script.removesuffix(".py"))  # importing a script runs nothing
+        config.parse_overrides(config.constants(vars(module)), [f"--preset={path.stem}"])
