@@ -18,14 +18,15 @@ settings.json. Chunks (one per T and horizon) resume as in every sweep.
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from tqdm import tqdm
 
-from metrics import best_horizon
 import experiment
-from harness import config, store, sweeps
 import ltv_system
-from predictions import noise_models
 import mpc
+from harness import config, store, sweeps
+from metrics import best_horizon
+from predictions import noise_models
 
 # -----------------------------------------------------------------------------------------------
 NOISE_TYPES = ("disturbance", "full")  # which data is predicted with error: see ltv_system.NOISE_TYPES
@@ -89,9 +90,8 @@ def main(argv=None):
     with sweeps.open_sweep(__file__, s, chunks, extra=("k_star.csv",), tables=tables(s)) as sweep:
         for key in tqdm(sweep.pending(), desc="horizons", unit="horizon"):
             sweep.save(key, chunk(s, *chunks[key]))
-        table = sweep.finish()
-        best = predicted(s, table)  # from the finished table, also when the folder was complete
-        store.write_table(best, Path(s["OUT_DIR"]) / "k_star.csv")
+        table = sweep.finish(derived={"k_star.csv": lambda finished: predicted(s, finished)})  # checksummed with it
+    best = pd.read_csv(Path(s["OUT_DIR"]) / "k_star.csv")
     columns = best_horizon.KEYS + ["k_star", "k_star_p10", "k_star_p90", "k_star_theory", "gain"]
     print(best[columns].to_string(index=False))
     print(sweeps.summary(sweep, table, started))

@@ -151,7 +151,8 @@ def configure(namespace, argv=None, validate=None, defaults=None):
     try:
         settings = check_folders(parse_overrides(constants(namespace), argv))
         if defaults is not None:
-            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper() for arg, _ in expand_presets(argv) if "=" in arg}
+            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper()
+                     for arg, _ in expand_presets(argv) if "=" in arg}
             values, what = defaults(settings)
             for name, value in values.items():
                 if name in settings and name not in given:

@@ -42,8 +42,11 @@ class FolderLock:
     def acquire(self):
         make_folder(self.folder)
         while True:
+            if self.path.is_symlink():  # never follow it: the run would write the file it points to
+                raise ConfigError(f"{self.path} is a symbolic link, not a lock this code wrote; remove it, "
+                                  "or choose another --out_dir")
             try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
             except OSError as error:
                 raise ConfigError(f"OUT_DIR {self.folder} is not writable ({error.strerror}); "
                                   "choose another --out_dir") from None

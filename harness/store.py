@@ -231,7 +231,7 @@ def makefile_command(script, folder, target):
         rule = line.split(":", 1)[0].strip() if ":" in line and not line.startswith(("\t", "#")) else ""
         if rule.endswith("/settings.json") and re.fullmatch(re.escape(rule).replace("%", ".+"), wanted):
             return f"{script} <the settings of its Makefile rule> --out_dir={folder}` or `make {wanted}"
-    return f"{script} --system=<its system> --backend=<its backend> --out_dir={folder}` or `make {target}"
+    return f"{script} <its settings> --out_dir={folder}` or `make {target}"
 
 
 def read_table_if_present(path, columns, producer):

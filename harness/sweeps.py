@@ -21,8 +21,8 @@ import pandas as pd
 
 from harness.config import ConfigError
 from harness.lock import FolderLock
-from harness.store import (atomic, file_digest, jsonable, mismatch, now, read_record, table_record, write_arrays,
-                           write_settings, write_table)
+from harness.store import (DataError, atomic, check_rows, file_digest, jsonable, mismatch, now, read_record,
+                           table_record, table_spec, write_arrays, write_settings, write_table)
 
 RESULT_FILES = ("results.csv", "trajectories.npz", "settings.json")
 UNFINGERPRINTED = ("OUT_DIR", "FRESH", "WORKERS", "SCHEDULER")  # settings that do not change what a sweep computes
@@ -155,6 +155,8 @@ class Sweep:
                 manifest = json.loads(manifest_path.read_text())
                 if manifest["settings_digest"] != self.digest:
                     why = f"{manifest_path} was made with other settings"
+                elif manifest["key"] != key or set(manifest["files"]) != {table_path.name, arrays_path.name}:
+                    why = f"{manifest_path} is the manifest of chunk {manifest['key']!r}, not of {key!r} (a copy)"
                 else:
                     why = mismatch(self.chunks, manifest["files"])
             except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
@@ -177,13 +179,18 @@ class Sweep:
         table_path, arrays_path, manifest_path = self._paths(key)
         write_arrays(arrays_path, **arrays)
         write_table(table, table_path)
-        manifest = {"settings_digest": self.digest, "rows": len(table), "columns": list(table.columns),
+        manifest = {"key": key, "settings_digest": self.digest, "rows": len(table), "columns": list(table.columns),
                     "files": {p.name: file_digest(p) for p in (table_path, arrays_path)}}
         atomic(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2) + "\n"))
         self._done.add(key)  # the manifest is written last: a chunk counts once it exists
 
-    def finish(self):
-        """Assemble the final files from the chunks, write the settings with checksums, remove the chunks."""
+    def finish(self, derived=None):
+        """Assemble the final files from the chunks, write the settings with checksums, remove the chunks.
+
+        The assembled table must hold the rows of its grid (``tables``), each once, before anything
+        is recorded as finished. ``derived``: tables made from the assembled one (file name ->
+        function of the table), written beside it and checksummed with it.
+        """
         if self.complete:
             return pd.read_csv(self.out / "results.csv")
         missing = self.pending()
@@ -196,12 +203,20 @@ class Sweep:
                 raise RuntimeError(f"chunk {self._paths(key)[0]} reads back as {len(chunk)} rows of "
                                    f"{list(chunk.columns)}, not as saved")
         table = pd.concat(tables, ignore_index=True)
+        grid, keys = table_spec({"tables": self.tables}, "results.csv")
+        try:
+            check_rows(table, "the assembled results.csv", grid, keys)
+        except DataError as error:
+            raise RuntimeError(f"{error}; its chunks are kept in {self.chunks}/ (rerun with --fresh=True)") from None
         write_table(table, self.out / "results.csv")
+        for name, make in (derived or {}).items():
+            write_table(make(table), self.out / name)
         arrays = [np.load(self._paths(key)[1], allow_pickle=False) for key in self.keys]
         write_arrays(self.out / "trajectories.npz",
                      **{name: np.concatenate([a[name] for a in arrays]) for name in arrays[0].files})
         files = {name: file_digest(self.out / name) for name in ("results.csv", "trajectories.npz")}
         files.update({str(path.relative_to(self.out)): file_digest(path) for path in self._extra_files()})
+        files.update({name: file_digest(self.out / name) for name in derived or {}})
         write_settings(self.out, self.script, self.settings, self.started, now(),
                        results={"rows": len(table), "files": files}, tables=self.tables)
         shutil.rmtree(self.chunks)

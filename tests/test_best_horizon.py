@@ -1,5 +1,6 @@
 """The best horizon of every prediction error: measured argmins, the bound's prediction, the scripts."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -8,9 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from metrics import best_horizon as bh
 import ltv_system as ls
 import mpc
+from harness import store
+from metrics import best_horizon as bh
 from metrics import perturbation_analysis as pa
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,3 +92,9 @@ def test_the_script_writes_the_map_and_the_plot_draws_it(tmp_path):
     subprocess.run([sys.executable, str(ROOT / "plot_best_horizon.py"), f"--best_horizon_dir={tmp_path}/best",
                     f"--figure_dir={tmp_path}/fig"], cwd=ROOT, check=True, capture_output=True, timeout=300)
     assert {"best_horizon_map.png", "best_horizon_gain.pdf"} <= {p.name for p in (tmp_path / "fig").iterdir()}
+    settings = json.loads((tmp_path / "best/settings.json").read_text())
+    assert settings["results"]["files"]["k_star.csv"] == store.file_digest(tmp_path / "best/k_star.csv")
+    (tmp_path / "best/k_star.csv").write_text((tmp_path / "best/k_star.csv").read_text().replace(",12,", ",999,"))
+    refused = subprocess.run([sys.executable, str(ROOT / "plot_best_horizon.py"), f"--best_horizon_dir={tmp_path}/best",
+                              f"--figure_dir={tmp_path}/again"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "k_star.csv does not match the checksum" in refused.stderr

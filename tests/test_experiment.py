@@ -112,9 +112,8 @@ def test_the_command_of_a_system_folder_is_the_makefiles():
     command = store.makefile_command("run_ltv_with_param_noise.py", "data/param_noise_pendulum", "systems")
     assert command == ("run_ltv_with_param_noise.py <the settings of its Makefile rule> "
                        "--out_dir=data/param_noise_pendulum` or `make data/param_noise_pendulum/settings.json")
-    other = store.makefile_command("run_ltv_dynamic_regret_curve_analysis.py", "/tmp/mine", "systems")
-    assert other.startswith("run_ltv_dynamic_regret_curve_analysis.py --system=<its system>")
-    assert other.endswith("` or `make systems")
+    other = store.makefile_command("run_adaptive_horizon.py", "/tmp/mine", "adaptive")  # names no setting it refuses
+    assert other == "run_adaptive_horizon.py <its settings> --out_dir=/tmp/mine` or `make adaptive"
     preset = store.makefile_command("run_adaptive_horizon.py", "data/adaptive_horizon_ltv", "adaptive")
     assert preset.endswith("--out_dir=data/adaptive_horizon_ltv` or `make data/adaptive_horizon_ltv/settings.json")
 

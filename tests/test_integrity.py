@@ -337,3 +337,37 @@ def test_the_lock_serialises_the_perturbation_analysis(tmp_path):
     with lock.FolderLock(tmp_path, "run_x.py").acquire():
         result = run("run_perturbation_analysis.py", f"--out_dir={tmp_path}", check=False)
     _one_line_error(result, f"is in use by PID {os.getpid()}")
+
+
+def test_a_chunk_copied_over_another_is_recomputed(tmp_path, capsys):
+    """The files of chunk a copied onto b's names: b is refused as a copy and computed again."""
+    _partial_sweep(tmp_path)
+    for suffix in (".csv", ".npz", ".json"):
+        (tmp_path / "chunks" / f"b{suffix}").write_bytes((tmp_path / "chunks" / f"a{suffix}").read_bytes())
+    table, arrays = _finish(tmp_path)
+    assert "is the manifest of chunk 'a', not of 'b' (a copy): recomputing chunk b" in capsys.readouterr().err
+    expected_table, expected_x = _expected()
+    pd.testing.assert_frame_equal(table, expected_table)
+    assert np.array_equal(arrays["x"], expected_x)
+
+
+def test_an_assembled_table_off_its_grid_is_not_finished(tmp_path):
+    """A table whose rows are not its grid's, each once, is never recorded as finished."""
+    grid = {"results.csv": store.table_record({"row": range(6)})}
+    with sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS, tables=grid) as sweep:
+        for key in KEYS:
+            table, arrays = _chunk("a" if key == "c" else key)  # chunk c computed with a's rows
+            sweep.save(key, table, **arrays)
+        with pytest.raises(RuntimeError, match=r"the assembled results.csv has 6 rows, .* \(2 missing\); its chunks"):
+            sweep.finish()
+    assert not (tmp_path / "settings.json").exists() and (tmp_path / "chunks/c.json").exists()
+
+
+def test_a_symbolic_link_in_place_of_the_lock_is_refused_and_its_target_untouched(tmp_path):
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("a file outside the folder\n")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / lock.LOCK_NAME).symlink_to(target)
+    with pytest.raises(config.ConfigError, match="sweep.lock is a symbolic link"):
+        lock.FolderLock(tmp_path / "out", "run_x.py").acquire()
+    assert target.read_text() == "a file outside the folder\n"

@@ -68,7 +68,8 @@ def _imports(module, path):
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
-                base = ".".join(package.split(".")[:len(package.split(".")) - node.level + 1] + ([base] if base else []))
+                parts = package.split(".")[:len(package.split(".")) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
             names = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in MODULES else base for alias in node.names]
         else:
             continue
@@ -131,7 +132,8 @@ def test_nothing_private_is_used_across_modules():
             if isinstance(node, ast.Import):
                 for alias in node.names:
                     if alias.name in MODULES:
-                        aliases[alias.asname or alias.name.split(".")[0]] = alias.name if alias.asname else alias.name.split(".")[0]
+                        top = alias.name.split(".")[0]
+                        aliases[alias.asname or top] = alias.name if alias.asname else top
             elif isinstance(node, ast.ImportFrom) and node.module:
                 for alias in node.names:
                     if f"{node.module}.{alias.name}" in MODULES:
