@@ -90,13 +90,23 @@ def check_system(s):
             module.check(s)
         except ValueError as error:
             raise config.ConfigError(str(error)) from None
+        except Exception as error:  # anything else is a defect of the user's module: named, not a traceback
+            raise config.ConfigError(_failed(s, module, "check", error)) from None
     try:  # the data's shapes and cost matrices, on an episode of two steps
         system = module.make_system(s, 2)
     except ValueError as error:
         raise config.ConfigError(f"SYSTEM {s['SYSTEM']!r}: its data are inconsistent: {error}") from None
+    except Exception as error:
+        raise config.ConfigError(_failed(s, module, "make_system", error)) from None
     if not isinstance(system, ltv_system.LTVSystem):
         raise config.ConfigError(f"SYSTEM {s['SYSTEM']!r}: make_system must return an ltv_system.LTVSystem, "
                           f"got {type(system).__name__}")
+
+
+def _failed(s, module, part, error):
+    """The one line for an exception other than ValueError raised by ``part`` of a system module."""
+    return (f"SYSTEM {s['SYSTEM']!r}: {part} of its module {module.__name__} raised {type(error).__name__}: "
+            f"{' '.join(str(error).split())[:160]} (a system refuses settings with ValueError)")
 
 
 def make_system(s, T):

@@ -41,7 +41,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from harness import config, store
+from harness import store
 import mpc
 import plotting
 
@@ -263,7 +263,7 @@ def plot_network(folder, table, figure_dir):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv)
+    s = plotting.configure(globals(), argv)
     tables = []
     for folder in s["ADAPTIVE_DIRS"]:
         path = Path(folder) / "results.csv"

@@ -151,7 +151,7 @@ def plot_decaying(tables, span, figure_dir):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv, validate)
+    s = plotting.configure(globals(), argv, validate)
     tables = [store.read_table(Path(folder) / "results.csv", _COLUMNS, _producer(folder))
               for folder in s["CURVE_DIRS"]]  # every table is read and checked before the figure
     decaying = [(folder, store.read_table_if_present(Path(folder) / "results.csv", _COLUMNS, _producer(folder)))

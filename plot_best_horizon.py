@@ -18,7 +18,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 
-from harness import config, store
+from harness import store
 import plotting
 
 # -----------------------------------------------------------------------------------------------
@@ -71,7 +71,7 @@ def plot_gain(table, figure_dir):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv)
+    s = plotting.configure(globals(), argv)
     table = store.read_table(Path(s["BEST_HORIZON_DIR"]) / "k_star.csv", _COLUMNS, "run_best_horizon.py")
     plot_map(table, s["FIGURE_DIR"])
     plot_gain(table, s["FIGURE_DIR"])

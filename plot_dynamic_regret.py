@@ -184,7 +184,7 @@ def plot_system_sweep(table, accounting, figure_dir):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv, validate)
+    s = plotting.configure(globals(), argv, validate)
     sources = [(s["PARAM_NOISE_DIR"], "run_ltv_with_param_noise.py", _GRID_COLUMNS, plot_heatmaps),
                (s["REGRET_CURVE_DIR"], "run_ltv_dynamic_regret_curve_analysis.py", _CURVE_COLUMNS, plot_curves),
                (s["NN_PREDICTION_DIR"], "run_ltv_with_nn_predictions.py", _NN_COLUMNS, plot_nn)]

@@ -44,7 +44,7 @@ def validate(s):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv, validate)
+    s = plotting.configure(globals(), argv, validate)
     columns = ("noise_type", "noise_strength", "horizon", "seed", "diverged") + s["DEFINITIONS"]
     tables = [store.read_table(Path(s["PARAM_NOISE_DIR"]) / "results.csv", columns, "run_ltv_with_param_noise.py")]
     for folder in s["SYSTEM_GRID_DIRS"]:  # every table is read and checked before the first figure is drawn

@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import TwoSlopeNorm
 
-from harness import config, store
+from harness import store
 import plotting
 
 # -----------------------------------------------------------------------------------------------
@@ -147,7 +147,7 @@ def _exponent_figure(table, figure_dir, name):
 
 
 def main(argv=None):
-    s = config.configure(globals(), argv)
+    s = plotting.configure(globals(), argv)
     tables = {name: store.read_table(Path(s["PERTURBATION_DIR"]) / f"{name}.csv", columns, _PRODUCER)
               for name, columns in _COLUMNS.items()}  # every table is read and checked before the first figure
     plot_decay(tables["decay"], tables["decay_fits"], s["FIGURE_DIR"])

@@ -4,6 +4,7 @@ Every helper shows what a log scale cannot: values <= 0 are drawn (at their magn
 rather than dropped, and diverged episodes are counted and marked rather than averaged in.
 """
 
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
+
+from harness import config, lock  # noqa: E402
 
 FLOOR = 1e-15  # magnitudes below this are drawn at it on log axes
 ROUND_OFF = 1e-9  # heatmap cells with |value| below this are zero to round-off (no log colour)
@@ -37,6 +40,18 @@ def system_prefix(table):
     if len(systems) != 1:
         raise ValueError(f"a results table must hold one system, found {list(systems)}")
     return "" if systems[0] == "ltv" else f"{systems[0]}_"
+
+
+def configure(namespace, argv=None, validate=None):
+    """A plot script's settings (``harness.config.configure``), with FIGURE_DIR checked writable
+    before any table is read: else one line naming it, and exit status 2."""
+    s = config.configure(namespace, argv, validate)
+    try:
+        lock.check_writable(s["FIGURE_DIR"], "FIGURE_DIR")
+    except config.ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return s
 
 
 def save(fig, figure_dir, name):

@@ -25,6 +25,17 @@ def make_folder(folder, setting="OUT_DIR"):
                           f"choose another --{setting.lower()}") from None
 
 
+def check_writable(folder, setting):
+    """A ConfigError naming ``setting`` unless ``folder`` is a folder this process may write into, or
+    could be created as one (its nearest existing parent is a writable folder). Nothing is created."""
+    folder = Path(folder)
+    existing = next(path for path in (folder, *folder.absolute().parents) if path.exists())
+    if not existing.is_dir():
+        raise ConfigError(f"{setting} {folder}: {existing} is a file, not a folder; choose another --{setting.lower()}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{setting} {folder}: {existing} is not writable; choose another --{setting.lower()}")
+
+
 class FolderLock:
     """One writer per results folder: an exclusive ``flock`` on ``folder/sweep.lock``.
 

@@ -198,7 +198,10 @@ def read_arrays(folder, names, rows, producer):
     try:
         if not path.is_file():
             raise DataError(f"{path} does not exist: run `python {producer}` first")
-        digest = (read_settings(path.parent).get("results") or {}).get("files", {}).get(path.name)
+        try:
+            digest = read_settings(path.parent).get("results", {}).get("files", {}).get(path.name)
+        except (OSError, UnicodeDecodeError, ValueError) as error:
+            raise DataError(f"{path.parent / 'settings.json'} is not a settings record ({error}): {remake}") from None
         if digest is not None and file_digest(path) != digest:
             raise DataError(f"{path} does not match the checksum in its settings.json (changed or truncated "
                             f"since it was written): {remake}")
@@ -284,9 +287,35 @@ def write_settings(out_dir, script, settings, started, finished, results=None, t
     atomic(Path(out_dir) / "settings.json", lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2) + "\n"))
 
 
+def check_record(record):
+    """A ValueError saying what is off unless ``record`` has the shape :func:`write_settings` gives it."""
+    def kind(value, types, what):
+        if not isinstance(value, types):
+            raise ValueError(f"{what} is {type(value).__name__}, not {types[0].__name__}")
+
+    kind(record, (dict,), "the record")
+    kind(record.get("settings", {}), (dict,), "settings")
+    kind(record.get("script", ""), (str,), "script")
+    results = record.get("results", {})
+    kind(results, (dict,), "results")
+    kind(results.get("files", {}), (dict,), "results.files")
+    for name, digest in results.get("files", {}).items():
+        kind(digest, (str,), f"the checksum of {name}")
+    kind(results.get("rows", 0), (int,), "results.rows")
+    kind(record.get("tables", {}), (dict,), "tables")
+    for name, table in record.get("tables", {}).items():
+        kind(table, (dict,), f"the record of {name}")
+        kind(table.get("grid"), (dict,), f"the grid of {name}")
+        kind(table.get("keys"), (list,), f"the keys of {name}")
+
+
 def read_settings(out_dir):
-    """The settings of a finished run (tuples restored), as written by :func:`write_settings`."""
+    """The settings of a finished run (tuples restored), as written by :func:`write_settings`; a
+    ValueError if the file is not such a record."""
     record = json.loads((Path(out_dir) / "settings.json").read_text())
+    check_record(record)
+    if "settings" not in record:
+        raise ValueError("it has no settings")
     record["settings"] = {k: tuple(v) if isinstance(v, list) else v for k, v in record["settings"].items()}
     return record
 
@@ -331,8 +360,7 @@ def read_record(path):
     """A JSON record this code wrote, or a ConfigError naming the file and the way out."""
     try:
         record = json.loads(Path(path).read_text())
-        if not isinstance(record, dict):
-            raise ValueError("not a JSON object")
+        check_record(record)
         return record
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise ConfigError(f"{path} is unreadable ({error}); rerun with --fresh=True to recompute the "

@@ -9,6 +9,7 @@ one process at a time writes a folder (:class:`harness.lock.FolderLock`).
 """
 
 import datetime
+import errno
 import hashlib
 import json
 import shutil
@@ -125,13 +126,20 @@ class Sweep:
         return False
 
     def _open(self):
+        if self.chunks.exists() and not self.chunks.is_dir():
+            raise ConfigError(f"{self.chunks} is a file, not the folder of a sweep's chunks; remove it, or choose "
+                              "another --out_dir")
         self.chunks.mkdir(exist_ok=True)
         state = self.chunks / "sweep.json"
         if not state.is_file():
             atomic(state, lambda tmp: Path(tmp).write_text(json.dumps(
                 {"settings": self.fingerprint, "started": self.started.isoformat()}, indent=2) + "\n"))
             return
-        self.started = datetime.datetime.fromisoformat(read_record(state)["started"])
+        try:
+            self.started = datetime.datetime.fromisoformat(read_record(state)["started"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ConfigError(f"{state} is unreadable ({type(error).__name__}: {error}); rerun with --fresh=True to "
+                              "recompute the results, or choose another --out_dir") from None
         for key in self.keys:
             why = self._check_chunk(key)
             if why is None:
@@ -235,6 +243,12 @@ class Sweep:
             print(f"\ninterrupted: {len(self._done)} of {len(self.keys)} chunks are saved in {self.chunks}/; "
                   "rerun the same command to resume", file=sys.stderr)
             raise SystemExit(130)
+        if kind is not None and issubclass(kind, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+            where = f": {error.filename}" if error.filename else ""
+            print(f"error: OUT_DIR {self.out} is full ({error.strerror}{where}); {len(self._done)} of "
+                  f"{len(self.keys)} chunks are saved: free some space and rerun the same command to resume, "
+                  "or choose another --out_dir", file=sys.stderr)
+            raise SystemExit(2) from None
         return False
 
 

@@ -89,6 +89,7 @@ class Decaying(ScaledIid):
     """Errors of size ``eps (1 + t)^-beta`` for the prediction made at step t (module docstring)."""
 
     PARAMETER = "beta"
+    PARAMETER_MAX = 10.0  # (1 + t)^-10: the errors are gone after the first few solves
 
     @staticmethod
     def factor(T, k, parameter):
@@ -99,6 +100,7 @@ class Growing(ScaledIid):
     """Errors of size ``eps (1 + j)^p`` at lookahead j (module docstring)."""
 
     PARAMETER = "p"
+    PARAMETER_MAX = 4.0  # (1 + j)^4: 1e8 at j = 99, and eps (1 + j)^p stays far from overflow at any T
 
     @staticmethod
     def factor(T, k, parameter):
@@ -198,8 +200,9 @@ def parse(noise_model):
     except ValueError:
         raise ValueError(f"NOISE_MODEL: {name!r} needs its {model.PARAMETER}, a number >= 0: "
                          f"--noise_model={name}:0.5, got {noise_model!r}") from None
-    if not (np.isfinite(parameter) and parameter >= 0):
-        raise ValueError(f"NOISE_MODEL: the {model.PARAMETER} of {name!r} must be finite and >= 0, got {value}")
+    if not (np.isfinite(parameter) and 0 <= parameter <= model.PARAMETER_MAX):
+        raise ValueError(f"NOISE_MODEL: the {model.PARAMETER} of {name!r} must be in [0, {model.PARAMETER_MAX}], "
+                         f"got {value}")
     return model, parameter
 
 

@@ -149,7 +149,9 @@ def test_decaying_errors_are_the_iid_errors_scaled_by_the_time_of_the_prediction
 
 
 @pytest.mark.parametrize("spec, match", [
-    ("decaying", "needs its beta"), ("decaying:x", "needs its beta"), ("decaying:-1", "must be finite and >= 0"),
+    ("decaying", "needs its beta"), ("decaying:x", "needs its beta"), ("decaying:-1", r"must be in \[0, 10.0\]"),
+    ("growing:300", r"the p of 'growing' must be in \[0, 4.0\], got 300"), ("growing:1e9", r"in \[0, 4.0\]"),
+    ("growing:inf", r"in \[0, 4.0\]"),
     ("iid:2", "takes no parameter"), ("shrinking:1", "is not one of"),
 ])
 def test_bad_noise_models_are_refused_naming_the_setting(spec, match):

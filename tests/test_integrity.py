@@ -371,3 +371,49 @@ def test_a_symbolic_link_in_place_of_the_lock_is_refused_and_its_target_untouche
     with pytest.raises(config.ConfigError, match="sweep.lock is a symbolic link"):
         lock.FolderLock(tmp_path / "out", "run_x.py").acquire()
     assert target.read_text() == "a file outside the folder\n"
+
+
+@pytest.mark.parametrize("record, why", [
+    ({"script": "run_x.py", "settings": {}, "results": None}, "results is NoneType, not dict"),
+    ({"script": "run_x.py", "settings": {}, "results": {"files": "x"}}, "results.files is str, not dict"),
+    ({"script": "run_x.py", "settings": [1]}, "settings is list, not dict"),
+    ({"script": "run_x.py", "settings": {}, "tables": {"results.csv": []}}, "the record of results.csv is list"),
+])
+def test_a_record_of_valid_json_with_wrong_inner_types_is_named(tmp_path, capsys, record, why):
+    """Neither a sweep nor a reader fails on a settings.json of the wrong shape: one line each."""
+    (tmp_path / "results.csv").write_text("key\na\n")
+    (tmp_path / "settings.json").write_text(json.dumps(record))
+    with pytest.raises(config.ConfigError, match=f"settings.json is unreadable .*{why}"):
+        sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
+    with pytest.raises(SystemExit) as stop:
+        store.read_table(tmp_path / "results.csv", ["key"], "run_x.py")
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "settings.json is not a settings record" in err and err.count("\n") == 1, err
+
+
+def test_a_file_in_place_of_the_chunks_folder_is_refused(tmp_path):
+    (tmp_path / "chunks").write_text("not a folder\n")
+    with pytest.raises(config.ConfigError, match="chunks is a file, not the folder of a sweep's chunks"):
+        sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS)
+
+
+def test_a_full_disk_ends_the_sweep_in_one_line_and_it_resumes(tmp_path, capsys, monkeypatch):
+    """ENOSPC while saving a chunk: one line, exit 2, the saved chunks kept; the rerun finishes."""
+    real = store.write_table
+
+    def full(table, path):
+        if Path(path).name == "b.csv":
+            raise OSError(28, "No space left on device", str(path))
+        real(table, path)
+
+    monkeypatch.setattr(sweeps, "write_table", full)
+    with pytest.raises(SystemExit) as stop:
+        with sweeps.Sweep("run_x.py", _settings(tmp_path), KEYS) as sweep:
+            for key in sweep.pending():
+                sweep.save(key, *_chunk(key)[:1], **_chunk(key)[1])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.startswith(f"error: OUT_DIR {tmp_path} is full (No space left on device")
+    assert "1 of 3 chunks are saved" in err and err.count("\n") == 1
+    monkeypatch.setattr(sweeps, "write_table", real)
+    table, arrays = _finish(tmp_path)
+    pd.testing.assert_frame_equal(table, _expected()[0])

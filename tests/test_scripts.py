@@ -1,5 +1,6 @@
 """Every run and plot script end to end on a tiny grid, as a user runs them (subprocesses)."""
 
+import importlib
 import json
 import shutil
 import subprocess
@@ -170,7 +171,6 @@ def test_plot_scripts_refuse_a_curve_folder_given_as_a_grid_folder(data, tmp_pat
     ("plot_perturbation_analysis", "--perturbation_dir=", "PERTURBATION_DIR"),
 ])
 def test_plot_scripts_refuse_an_empty_folder_name(capsys, script, arg, constant):
-    import importlib
 
     err = _refusal(capsys, importlib.import_module(script).main, arg)
     assert f"{constant}: a folder name is empty" in err
@@ -318,7 +318,6 @@ def test_rerun_with_other_settings_is_refused_unless_fresh(tmp_path):
 ])
 @pytest.mark.script
 def test_settings_file_round_trips(tmp_path, script, args):
-    import importlib
     module = importlib.import_module(script[:-3])
     run(script, *args, f"--out_dir={tmp_path}")
     expected = config.parse_overrides(config.constants(vars(module)), args + [f"--out_dir={tmp_path}"])
@@ -379,7 +378,6 @@ SCRIPTS = sorted(p.name for p in ROOT.glob("*.py") if p.name.startswith(("run_",
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_help_lists_the_settings_between_the_rule_lines_and_nothing_else(script, capsys):
-    import importlib
     import re
 
     lines = (ROOT / script).read_text().splitlines()
@@ -391,3 +389,21 @@ def test_help_lists_the_settings_between_the_rule_lines_and_nothing_else(script,
         importlib.import_module(script[:-3]).main(["--help"])
     listed = re.findall(r"^  --([a-z0-9_]+)=", capsys.readouterr().out, flags=re.MULTILINE)
     assert stop.value.code == 0 and declared and listed == declared
+
+
+PLOT_SCRIPTS = ("plot_dynamic_regret", "plot_per_step_error", "plot_perturbation_analysis", "plot_best_horizon",
+                "plot_asymptotics", "plot_adaptive_horizon")
+
+
+@pytest.mark.parametrize("script", PLOT_SCRIPTS)
+@pytest.mark.parametrize("figure_dir, why", [("a_file", "is a file, not a folder"), ("a_file/below", "is a file"),
+                                             ("/dev/null", "/dev/null is a file"), ("locked/figs", "is not writable")])
+def test_a_bad_figure_dir_is_refused_in_one_line_before_any_table_is_read(tmp_path, capsys, monkeypatch, script,
+                                                                         figure_dir, why):
+    (tmp_path / "a_file").write_text("not a folder\n")
+    (tmp_path / "locked").mkdir()
+    # the locked folder as on a read-only mount (root may write into any folder of a writable one)
+    monkeypatch.setattr("os.access", lambda path, mode: Path(path).name != "locked")
+    folder = figure_dir if figure_dir.startswith("/") else tmp_path / figure_dir
+    err = _refusal(capsys, importlib.import_module(script).main, f"--figure_dir={folder}")
+    assert err.startswith(f"error: FIGURE_DIR {folder}") and why in err

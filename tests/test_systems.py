@@ -125,6 +125,8 @@ def test_the_example_system_runs_end_to_end_through_the_grid_script(tmp_path):
     ("B = B[..., :1]", "error: SYSTEM 'bad_rooms': its data are inconsistent: R must have shape [2, 1, 1] (T = 2, n = 2 "
                        "from w, m = 1 from B), got [2, 2, 2]"),
     ("Q = np.zeros((T + 1, 3, 3))", "error: SYSTEM 'bad_rooms': its data are inconsistent: Q must have shape [3, 2, 2]"),
+    ("raise KeyError('SEED')", "error: SYSTEM 'bad_rooms': make_system of its module bad_rooms raised KeyError: 'SEED' "
+                               "(a system refuses settings with ValueError)"),
 ])
 @pytest.mark.script
 def test_data_of_inconsistent_shapes_are_refused_before_any_work(tmp_path, change, message):
