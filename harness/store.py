@@ -271,11 +271,12 @@ def now():
     return datetime.datetime.now(datetime.timezone.utc)
 
 
-def write_settings(out_dir, script, settings, started, finished, results=None, tables=None):
+def write_settings(out_dir, script, settings, started, finished, results=None, tables=None, inputs=None):
     """``settings.json`` beside the results: every constant, provenance, start, end, wall time.
 
     ``results``: what a reader checks the result files against (:class:`Sweep`: rows, checksums);
-    ``tables``: the record of each table (file name -> :func:`table_record`).
+    ``tables``: the record of each table (file name -> :func:`table_record`); ``inputs``: the
+    fingerprint of each folder the results were made from (setting -> :func:`folder_fingerprint`).
     """
     record = {"script": Path(script).name, "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()},
               **provenance(), "started": started.isoformat(), "finished": finished.isoformat(),
@@ -284,7 +285,20 @@ def write_settings(out_dir, script, settings, started, finished, results=None, t
         record["results"] = results
     if tables is not None:
         record["tables"] = tables
+    if inputs:
+        record["inputs"] = inputs
     atomic(Path(out_dir) / "settings.json", lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2) + "\n"))
+
+
+def folder_fingerprint(folder):
+    """The identity of a finished results folder: the SHA-256 of the checksums its settings.json
+    records for its files (so it changes when any of them is remade). A ConfigError if it has none."""
+    try:
+        files = read_settings(folder)["results"]["files"]
+    except (OSError, KeyError, ValueError) as error:
+        raise ConfigError(f"{folder} is not a finished results folder ({type(error).__name__}: {error}); "
+                          "make it first") from None
+    return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
 
 
 def check_record(record):
@@ -302,6 +316,7 @@ def check_record(record):
     for name, digest in results.get("files", {}).items():
         kind(digest, (str,), f"the checksum of {name}")
     kind(results.get("rows", 0), (int,), "results.rows")
+    kind(record.get("inputs", {}), (dict,), "inputs")
     kind(record.get("tables", {}), (dict,), "tables")
     for name, table in record.get("tables", {}).items():
         kind(table, (dict,), f"the record of {name}")

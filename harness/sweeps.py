@@ -22,8 +22,8 @@ import pandas as pd
 
 from harness.config import ConfigError
 from harness.lock import FolderLock
-from harness.store import (DataError, atomic, check_rows, file_digest, jsonable, mismatch, now, read_record,
-                           table_record, table_spec, write_arrays, write_settings, write_table)
+from harness.store import (DataError, atomic, check_rows, file_digest, folder_fingerprint, jsonable, mismatch, now,
+                           read_record, table_record, table_spec, write_arrays, write_settings, write_table)
 
 RESULT_FILES = ("results.csv", "trajectories.npz", "settings.json")
 UNFINGERPRINTED = ("OUT_DIR", "FRESH", "WORKERS", "SCHEDULER")  # settings that do not change what a sweep computes
@@ -55,7 +55,7 @@ class Sweep:
     refused with the command that recomputes them.
     """
 
-    def __init__(self, script, settings, keys, extra=(), tables=None):
+    def __init__(self, script, settings, keys, extra=(), tables=None, inputs=None):
         self.script, self.settings, self.keys = script, settings, list(keys)
         if len(set(self.keys)) != len(self.keys):
             raise ValueError(f"chunk names must be unique, got {self.keys}")
@@ -64,7 +64,10 @@ class Sweep:
         self.out = Path(settings["OUT_DIR"])
         self.chunks = self.out / "chunks"
         self.fingerprint = jsonable({k: v for k, v in settings.items() if k not in UNFINGERPRINTED})
-        self.digest = hashlib.sha256(json.dumps(self.fingerprint, sort_keys=True).encode()).hexdigest()
+        # The finished folders the sweep reads: setting -> the fingerprint of the folder it names.
+        self.inputs = {name: folder_fingerprint(settings[name]) for name in inputs or ()}
+        identity = {"settings": self.fingerprint, "inputs": self.inputs} if self.inputs else self.fingerprint
+        self.digest = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
         self.started = now()
         self._done = set()
         self.lock = FolderLock(self.out, script).acquire()
@@ -109,6 +112,13 @@ class Sweep:
                     raise ConfigError(
                         f"OUT_DIR {self.out} holds {what} of other settings ({', '.join(changed)} differ); "
                         "rerun with --fresh=True to replace them, or choose another --out_dir")
+                inputs = record.get("inputs", {})
+                if inputs != self.inputs:
+                    changed = sorted(k for k in set(inputs) | set(self.inputs) if inputs.get(k) != self.inputs.get(k))
+                    folders = ", ".join(f"{k} {self.settings.get(k)}" for k in changed)
+                    raise ConfigError(
+                        f"OUT_DIR {self.out} holds {what} made from other inputs ({folders} changed since); rerun "
+                        "with --fresh=True to recompute them, or choose another --out_dir")
                 if what == "results":
                     finished = record
         if finished is not None and not self.chunks.exists():
@@ -133,7 +143,8 @@ class Sweep:
         state = self.chunks / "sweep.json"
         if not state.is_file():
             atomic(state, lambda tmp: Path(tmp).write_text(json.dumps(
-                {"settings": self.fingerprint, "started": self.started.isoformat()}, indent=2) + "\n"))
+                {"settings": self.fingerprint, "inputs": self.inputs, "started": self.started.isoformat()},
+                indent=2) + "\n"))
             return
         try:
             self.started = datetime.datetime.fromisoformat(read_record(state)["started"])
@@ -226,7 +237,7 @@ class Sweep:
         files.update({str(path.relative_to(self.out)): file_digest(path) for path in self._extra_files()})
         files.update({name: file_digest(self.out / name) for name in derived or {}})
         write_settings(self.out, self.script, self.settings, self.started, now(),
-                       results={"rows": len(table), "files": files}, tables=self.tables)
+                       results={"rows": len(table), "files": files}, tables=self.tables, inputs=self.inputs)
         shutil.rmtree(self.chunks)
         return table
 
@@ -252,10 +263,10 @@ class Sweep:
         return False
 
 
-def open_sweep(script, settings, keys, extra=(), tables=None):
+def open_sweep(script, settings, keys, extra=(), tables=None, inputs=None):
     """A :class:`Sweep`, or exit with status 2 and a one-line message if OUT_DIR cannot be used."""
     try:
-        return Sweep(script, settings, keys, extra, tables)
+        return Sweep(script, settings, keys, extra, tables, inputs)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -1,6 +1,7 @@
 """Horizons chosen online on a network's predictions: run_adaptive_horizon.py --predictions=network."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -197,3 +198,51 @@ def test_the_rule_is_refused_on_noisy_predictions(tmp_path):
     done = subprocess.run([sys.executable, "run_adaptive_horizon.py", "--controllers=bootstrap-horizon",
                            f"--out_dir={tmp_path}"], cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "CONTROLLERS: 'bootstrap-horizon' runs on a network's predictions" in done.stderr
+
+
+@pytest.fixture(scope="module")
+def retrained_dir(tmp_path_factory):
+    """The network of ``network_dir`` trained again with another torch seed."""
+    folder = tmp_path_factory.mktemp("retrained")
+    subprocess.run([sys.executable, "run_ltv_with_nn_predictions.py", *NETWORK, "--torch_seed=1", f"--out_dir={folder}"],
+                   cwd=ROOT, check=True, capture_output=True)
+    return folder
+
+
+def _retrain(network, retrained):
+    """``network``'s folder replaced by the retrained one's files, as a retraining into it leaves it."""
+    shutil.rmtree(network)
+    shutil.copytree(retrained, network)
+
+
+@pytest.mark.script
+def test_results_of_a_retrained_network_are_never_mixed_with_the_old_ones(tmp_path, network_dir, retrained_dir,
+                                                                          monkeypatch):
+    """Chunks saved from one network, then the network retrained: the resumed run is refused in one
+    line, and so is a finished folder; --fresh=True gives the bytes of a clean run on the new one."""
+    network = tmp_path / "network"
+    shutil.copytree(network_dir, network)
+    argv = [*ARGS, f"--network_dir={network}", f"--out_dir={tmp_path}/a"]
+    chunk = run_adaptive_horizon.network_chunk
+
+    def stop_at_the_second(s, steps):
+        if steps == 300:
+            raise KeyboardInterrupt
+        return chunk(s, steps)
+
+    monkeypatch.setattr(run_adaptive_horizon, "network_chunk", stop_at_the_second)
+    with pytest.raises(SystemExit):
+        run_adaptive_horizon.main(argv)
+    monkeypatch.setattr(run_adaptive_horizon, "network_chunk", chunk)
+    _retrain(network, retrained_dir)
+    refused = _run(tmp_path / "a", network)
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr
+    assert f"holds partial results made from other inputs (NETWORK_DIR {network} changed since)" in refused.stderr
+    fresh = _run(tmp_path / "a", network, "--fresh=True")
+    clean = _run(tmp_path / "clean", retrained_dir)
+    assert fresh.returncode == 0 and clean.returncode == 0, fresh.stderr
+    for name in ("results.csv", "trajectories.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "clean" / name).read_bytes()
+    _retrain(network, network_dir)  # the finished folder's input changes too
+    refused = _run(tmp_path / "a", network)
+    assert refused.returncode == 2 and "holds results made from other inputs (NETWORK_DIR" in refused.stderr
