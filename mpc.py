@@ -52,6 +52,7 @@ from ltv_system import discretize
 BACKENDS = ("riccati", "cvxpy", "dpp", "batched")
 TERMINAL_COSTS = ("myopic", "zero", "dare", "oracle")
 DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged
+OPT_TOLERANCE = 1e-6  # an episode cheaper than OPT by more than this times (1 + |cost(OPT)|) makes OPT suspect
 CLARABEL_OPTIONS = {}  # keyword settings of Clarabel in the CVXPY backends and OPT (tests set tight tolerances)
 ENTRY_PATH_2X2 = True  # riccati_step runs on 2x2 entries for n = m = 2 (benchmark.py times it against the general path)
 
@@ -422,7 +423,9 @@ def evaluate(system, opt, rollout):
     state), ``sum_e2`` the sum over t of ``e_t^2``;
     ``per_step_error_published`` the mean over t and entries of ``|u_t - u*_t|`` along OPT's path.
     ``diverged``: the cost is not finite or above ``DIVERGENCE_FACTOR`` times OPT's; ``opt_failed``:
-    OPT has no finite cost (its solver failed), so the regrets are NaN.
+    OPT has no finite cost (its solver failed), so the regrets are NaN; ``opt_suspect``: the regret
+    is below ``-OPT_TOLERANCE (1 + |cost(OPT)|)``, beyond any solver's tolerance, so OPT is not the
+    optimum (a local one of a nonconvex program, say) and the regret is not a regret.
     """
     x, u = rollout.x, rollout.u
     with np.errstate(over="ignore", invalid="ignore"):
@@ -449,6 +452,7 @@ def evaluate(system, opt, rollout):
             "failed_solves": np.broadcast_to(rollout.failed_solves, cost.shape),
             "opt_status": np.full(cost.shape, opt.status),
             "opt_failed": np.full(cost.shape, opt_failed),
+            "opt_suspect": cost - opt.cost < -OPT_TOLERANCE * (1.0 + abs(opt.cost)),
         }
 
 

@@ -275,8 +275,9 @@ def open_sweep(script, settings, keys, extra=(), tables=None, inputs=None):
 def summary(sweep, table, started):
     """The closing line of a sweep: episodes, the flagged ones, failed solves, wall time, where to.
 
-    Flagged rows: ``diverged`` (cost not finite or beyond ``mpc.DIVERGENCE_FACTOR`` x OPT) and
-    ``opt_failed`` (OPT has no solution, so regret is undefined); failed solves are the windows
+    Flagged rows: ``diverged`` (cost not finite or beyond ``mpc.DIVERGENCE_FACTOR`` x OPT),
+    ``opt_failed`` (OPT has no solution, so regret is undefined) and ``opt_suspect`` (an episode
+    cheaper than OPT beyond solver tolerance: OPT is not the optimum); failed solves are the windows
     without a solution (u = 0 applied), summed over the rows.
     """
     if sweep.complete:
@@ -285,6 +286,8 @@ def summary(sweep, table, started):
     counts = [f"{len(table)} episodes", f"{int(table['diverged'].sum()) if 'diverged' in table else 0} diverged"]
     if "opt_failed" in table and table["opt_failed"].any():
         counts.append(f"{int(table['opt_failed'].sum())} with failed OPT (regret undefined)")
+    if "opt_suspect" in table and table["opt_suspect"].any():
+        counts.append(f"{int(table['opt_suspect'].sum())} cheaper than OPT (OPT suspect: not the optimum)")
     if "failed_solves" in table and table["failed_solves"].any():
         counts.append(f"{int(table['failed_solves'].sum())} failed solves in "
                       f"{int((table['failed_solves'] > 0).sum())} episodes")

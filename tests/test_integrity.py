@@ -417,3 +417,26 @@ def test_a_full_disk_ends_the_sweep_in_one_line_and_it_resumes(tmp_path, capsys,
     monkeypatch.setattr(sweeps, "write_table", real)
     table, arrays = _finish(tmp_path)
     pd.testing.assert_frame_equal(table, _expected()[0])
+
+
+@pytest.mark.script
+def test_an_episode_cheaper_than_opt_flags_opt_as_suspect(tmp_path):
+    """GAMMA = -1e6 makes the nonlinear program nonconvex: IPOPT's OPT is a local optimum that the
+    online episodes beat by 1e12. Each such row is flagged and counted, not reported as a regret."""
+    result = run("run_ltv_with_param_noise.py", "--system=nonlinear", "--backend=batched", "--gamma=-1e6",
+                 "--noise_types=disturbance", "--noise_strengths=0.1", "--horizons=10,20", "--seeds=200",
+                 "--episode_length=20", "--workers=1", f"--out_dir={tmp_path}")
+    table = pd.read_csv(tmp_path / "results.csv")
+    suspect = table["opt_suspect"]
+    assert suspect.dtype == bool and suspect.any() and not table["opt_failed"].any()
+    assert (table.loc[suspect, "regret"] < -1e-6 * (1 + table.loc[suspect, "opt_cost"].abs())).all()
+    assert f"{int(suspect.sum())} cheaper than OPT (OPT suspect: not the optimum)" in result.stdout
+
+
+def test_the_closing_line_counts_every_flag(tmp_path):
+    sweep = _partial_sweep(tmp_path, keys=())
+    table = pd.DataFrame({"diverged": [True, False, False], "opt_failed": [False] * 3,
+                          "opt_suspect": [False, True, True], "failed_solves": [0, 0, 2]})
+    line = sweeps.summary(sweep, table, store.now())
+    assert line.startswith("3 episodes, 1 diverged, 2 cheaper than OPT (OPT suspect: not the optimum), "
+                           "2 failed solves in 1 episodes (flagged in results.csv)")
