@@ -7,6 +7,7 @@ writers, bad output folders, failed OPT, colliding chunk names).
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -440,3 +441,49 @@ def test_the_closing_line_counts_every_flag(tmp_path):
     line = sweeps.summary(sweep, table, store.now())
     assert line.startswith("3 episodes, 1 diverged, 2 cheaper than OPT (OPT suspect: not the optimum), "
                            "2 failed solves in 1 episodes (flagged in results.csv)")
+
+
+# The fault injector: a sitecustomize.py that counts the file operations of a run (every write-mode
+# open, rename, unlink and folder removal) and, with FAULT_AT=n, kills the process with SIGKILL
+# just before the n-th, as a power cut would. With FAULT_COUNT=<file> it writes the count at exit.
+INJECTOR = '''
+import atexit, builtins, os, shutil, signal
+_at, _count, _done = int(os.environ.get("FAULT_AT", "0")), os.environ.get("FAULT_COUNT"), [0]
+def _before():
+    _done[0] += 1
+    if _done[0] == _at:
+        os.kill(os.getpid(), signal.SIGKILL)
+def _wrap(function, writes=lambda *a, **k: True):
+    def wrapped(*args, **kwargs):
+        if writes(*args, **kwargs):
+            _before()
+        return function(*args, **kwargs)
+    return wrapped
+def _writes(file, mode="r", *args, **kwargs):
+    return isinstance(file, (str, os.PathLike)) and "/out/" in os.fspath(file) and any(c in mode for c in "wax+")
+builtins.open = _wrap(builtins.open, _writes)
+os.replace, os.unlink, shutil.rmtree = _wrap(os.replace), _wrap(os.unlink), _wrap(shutil.rmtree)
+if _count:
+    atexit.register(lambda: open(_count + ".txt", "x").write(str(_done[0])))
+'''
+FAULT_GRID = ["run_ltv_with_param_noise.py", "--noise_types=disturbance", "--noise_strengths=0.1", "--horizons=3,4,5",
+              "--seeds=200", "--episode_length=10", "--workers=1"]
+
+
+@pytest.mark.script
+def test_a_run_killed_before_any_file_operation_resumes_to_the_same_bytes(tmp_path):
+    """Every kill point of a small sweep: killed there, rerun, the files of an uninterrupted run."""
+    (tmp_path / "sitecustomize.py").write_text(INJECTOR)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    run(*FAULT_GRID, f"--out_dir={tmp_path}/ref/out", env={**env, "FAULT_COUNT": str(tmp_path / "count")})
+    points = int((tmp_path / "count.txt").read_text())
+    assert points >= 20  # lock, sweep.json, three chunks of three files, the final files, the clean-up
+    for n in range(1, points + 1):
+        out = tmp_path / f"kill_{n:03d}" / "out"
+        killed = run(*FAULT_GRID, f"--out_dir={out}", env={**env, "FAULT_AT": str(n)}, check=False)
+        assert killed.returncode == -signal.SIGKILL, (n, killed.stderr)
+        resumed = run(*FAULT_GRID, f"--out_dir={out}", env=env, check=False)
+        assert resumed.returncode == 0 and "Traceback" not in resumed.stderr, (n, resumed.stderr)
+        for name in ("results.csv", "trajectories.npz"):
+            assert (out / name).read_bytes() == (tmp_path / "ref/out" / name).read_bytes(), (n, name)
+        assert not (out / "chunks").exists() and not (out / lock.LOCK_NAME).exists()
