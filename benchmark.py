@@ -60,6 +60,7 @@ Writes OUT_DIR/results.csv (one row per measurement: its name with its unit, the
 its value; times in seconds) and settings.json; prints the summary.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import math
 import os
 import subprocess

@@ -18,6 +18,7 @@ present); writes
 DOCS_DIR/figures/<name>.png.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import sys
 from pathlib import Path
 

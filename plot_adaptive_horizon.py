@@ -35,6 +35,7 @@ Writes figures/adaptive_horizon_costs.png, adaptive_horizon_choices.png, adaptiv
 adaptive_horizon_paper_published.png, adaptive_horizon_network.png (and .pdf).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import sys
 from pathlib import Path
 

@@ -18,6 +18,7 @@ measured exponent over SPAN beside both.
     python plot_asymptotics.py --curve_dirs=/tmp/asy_published,/tmp/asy_bounded --figure_dir=/tmp/fig
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import sys
 from pathlib import Path
 

@@ -14,6 +14,7 @@ From run_best_horizon.py's k_star.csv, one panel per noise setting:
 Writes figures/best_horizon_map.png, best_horizon_gain.png (and .pdf).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 from pathlib import Path
 
 import matplotlib.pyplot as plt

@@ -25,6 +25,7 @@ FIGURE_DIR. Reads only the data folders; a missing folder is skipped with a mess
 run script makes it.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import sys
 from pathlib import Path
 

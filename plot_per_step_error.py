@@ -17,6 +17,7 @@ figures with the system's name as a prefix, for the definitions they have: with 
 nonlinear dynamics OPT has no feedback law, so only the published proxy is defined.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import math
 from pathlib import Path
 

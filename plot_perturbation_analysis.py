@@ -16,6 +16,7 @@
     python plot_perturbation_analysis.py --perturbation_dir=/tmp/pa --figure_dir=/tmp/fig
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 from pathlib import Path
 
 import matplotlib.pyplot as plt

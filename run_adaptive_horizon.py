@@ -33,6 +33,7 @@ settings.json. One chunk per noise setting, strength and seed (per checkpoint); 
 run resumes.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 from pathlib import Path
 
 import numpy as np

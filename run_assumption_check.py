@@ -17,6 +17,7 @@ constant at the shortest and the longest T, fails_from: the T from which it fail
 holds at the longest T), settings.json.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import math
 from pathlib import Path
 

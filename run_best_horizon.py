@@ -15,6 +15,7 @@ episodes), k_star.csv (one row per T, setting and eps: measured and predicted be
 settings.json. Chunks (one per T and horizon) resume as in every sweep.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 from pathlib import Path
 
 import numpy as np

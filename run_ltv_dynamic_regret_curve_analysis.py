@@ -17,6 +17,7 @@ The (T, ratio) chunks are independent tasks: ``--workers=2`` computes them on a 
 processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import numpy as np
 
 import experiment

@@ -13,6 +13,7 @@ The seeds are independent tasks: ``--workers=2`` computes them on a local Dask c
 processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import pandas as pd
 
 import experiment

@@ -18,6 +18,7 @@ checkpoints are loaded instead of training again (a checkpoint or training.csv t
 is reported, and the network is trained again from scratch).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import sys
 from pathlib import Path
 

@@ -15,6 +15,7 @@ The horizons are independent tasks: ``--workers=2`` computes them on a local Das
 processes, ``--scheduler=tcp://host:port`` on a running one, with the same files (harness/parallel.py).
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import experiment
 from harness import config, parallel, store, sweeps
 import mpc

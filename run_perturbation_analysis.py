@@ -18,6 +18,7 @@ Writes into OUT_DIR: decay.csv (lag, q2_w, q2_xbar, q3, truncation, q1 at every 
 (quantity, C, lam, r2, n_points), step2.csv, step3.csv, exponents.csv, settings.json.
 """
 
+from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 from pathlib import Path
 
 import numpy as np

@@ -244,11 +244,13 @@ class Sweep:
     def __enter__(self):
         def stop(signum, frame):
             raise KeyboardInterrupt(f"signal {signum}")
-        self._previous = signal.signal(signal.SIGTERM, stop)
+        # Ctrl-C and SIGTERM interrupt the work, which saves what it has and says how to resume.
+        self._previous = {number: signal.signal(number, stop) for number in (signal.SIGINT, signal.SIGTERM)}
         return self
 
     def __exit__(self, kind, error, traceback):
-        signal.signal(signal.SIGTERM, self._previous)
+        for number, handler in self._previous.items():  # first: an interrupt during the release is the script's
+            signal.signal(number, handler)
         self.lock.release()
         if kind is KeyboardInterrupt:
             print(f"\ninterrupted: {len(self._done)} of {len(self.keys)} chunks are saved in {self.chunks}/; "

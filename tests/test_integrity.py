@@ -487,3 +487,37 @@ def test_a_run_killed_before_any_file_operation_resumes_to_the_same_bytes(tmp_pa
         for name in ("results.csv", "trajectories.npz"):
             assert (out / name).read_bytes() == (tmp_path / "ref/out" / name).read_bytes(), (n, name)
         assert not (out / "chunks").exists() and not (out / lock.LOCK_NAME).exists()
+
+
+@pytest.mark.script
+@pytest.mark.parametrize("script, args", [(FAULT_GRID[0], FAULT_GRID[1:]), ("plot_best_horizon.py", [])])
+def test_ctrl_c_at_any_moment_ends_a_script_in_one_line(tmp_path, script, args):
+    """SIGINT from the first import to the last line: exit 130 (or done), never a traceback; the
+    sweep then resumes to the bytes of an uninterrupted run."""
+    out = [f"--out_dir={tmp_path}/out"] if script.startswith("run_") else [f"--best_horizon_dir={tmp_path}/none",
+                                                                          f"--figure_dir={tmp_path}/fig"]
+    # The clock starts when the interpreter has started (a sitecustomize leaves a mark just before
+    # the script's first line): an interrupt during Python's own start-up is Python's, not the script's.
+    (tmp_path / "site").mkdir()
+    (tmp_path / "site" / "sitecustomize.py").write_text("import os\nopen(os.environ['STARTED'], 'w').close()\n")
+    for delay in (0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 1.8):
+        started = tmp_path / f"started_{delay}"
+        env = {**os.environ, "PYTHONPATH": str(tmp_path / "site"), "STARTED": str(started)}
+        process = subprocess.Popen([sys.executable, str(ROOT / script), *args, *out], cwd=ROOT, text=True,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        deadline = time.monotonic() + 60
+        while not started.exists() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        time.sleep(delay)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+        assert "Traceback" not in stderr, (delay, stderr)
+        # done (0, or 2 for the plot without data), or signalled while the interpreter shuts down (-2)
+        assert process.returncode == 130 or (delay > 0.3 and process.returncode in (0, 2, -signal.SIGINT)), stderr
+        if process.returncode == 130:  # during the imports, the checks, the sweep or the closing lines
+            assert stderr.strip().count("\n") == 0 and "interrupted" in stderr, (delay, stderr)
+    if script.startswith("run_"):
+        run(script, *args, *out)
+        run(script, *args, f"--out_dir={tmp_path}/ref")
+        for name in ("results.csv", "trajectories.npz"):
+            assert (tmp_path / "out" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes()

@@ -1,0 +1,32 @@
+"""Ctrl-C or SIGTERM at any moment of a script: one line and exit status 130, never a traceback.
+
+Every script imports this module before anything else, so that from then on an interrupt during
+its imports, its checks, its closing lines or a folder lock's release ends it with one line. A
+sweep (:class:`harness.sweeps.Sweep`) takes the two signals over while it runs, to save what it
+has and say how to resume; its chunks and every file are written atomically, so an interrupt
+anywhere loses nothing that was saved. The handlers are installed only in a script run as a
+program (its ``__main__``), never in a process that imports one (a test, a Dask worker).
+"""
+
+import os
+import signal
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]  # the repository, whose scripts run as __main__
+
+
+def _stop(signum, frame):
+    name = signal.Signals(signum).name
+    os.write(2, f"\ninterrupted ({name}): nothing is half-written; rerun the same command\n".encode())
+    os._exit(130)
+
+
+def install():
+    """From now on SIGINT and SIGTERM end the process with one line (status 130)."""
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+
+
+if Path(getattr(sys.modules.get("__main__"), "__file__", None) or "/").resolve().parent == ROOT:
+    install()
