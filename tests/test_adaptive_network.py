@@ -80,10 +80,8 @@ def test_the_figure_is_drawn_from_the_folder(tmp_path, network_dir):
     assert done.returncode == 2 and "results.csv does not match the checksum" in done.stderr, done.stderr
 
 
-@pytest.mark.script
-def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_dir, monkeypatch):
-    argv = [*ARGS, f"--network_dir={network_dir}", f"--out_dir={tmp_path}/a"]
-    assert _run(tmp_path / "b", network_dir).returncode == 0
+def _interrupt_after_the_first_chunk(argv, monkeypatch):
+    """Run the script in this process and stop it (as Ctrl-C would) when it reaches the second checkpoint."""
     chunk = run_adaptive_horizon.network_chunk
 
     def stop_at_the_second(s, steps):
@@ -94,6 +92,15 @@ def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_
     monkeypatch.setattr(run_adaptive_horizon, "network_chunk", stop_at_the_second)
     with pytest.raises(SystemExit) as stopped:
         run_adaptive_horizon.main(argv)
+    return stopped
+
+
+@pytest.mark.script
+def test_an_interrupted_run_resumes_and_writes_the_same_bytes(tmp_path, network_dir, monkeypatch):
+    argv = [*ARGS, f"--network_dir={network_dir}", f"--out_dir={tmp_path}/a"]
+    assert _run(tmp_path / "b", network_dir).returncode == 0
+    chunk = run_adaptive_horizon.network_chunk
+    stopped = _interrupt_after_the_first_chunk(argv, monkeypatch)
     assert stopped.value.code == 130
     assert len(list((tmp_path / "a" / "chunks").glob("*.json"))) == 2  # sweep.json and the first chunk's manifest
     monkeypatch.setattr(run_adaptive_horizon, "network_chunk", chunk)
@@ -224,15 +231,7 @@ def test_results_of_a_retrained_network_are_never_mixed_with_the_old_ones(tmp_pa
     shutil.copytree(network_dir, network)
     argv = [*ARGS, f"--network_dir={network}", f"--out_dir={tmp_path}/a"]
     chunk = run_adaptive_horizon.network_chunk
-
-    def stop_at_the_second(s, steps):
-        if steps == 300:
-            raise KeyboardInterrupt
-        return chunk(s, steps)
-
-    monkeypatch.setattr(run_adaptive_horizon, "network_chunk", stop_at_the_second)
-    with pytest.raises(SystemExit):
-        run_adaptive_horizon.main(argv)
+    _interrupt_after_the_first_chunk(argv, monkeypatch)
     monkeypatch.setattr(run_adaptive_horizon, "network_chunk", chunk)
     _retrain(network, retrained_dir)
     refused = _run(tmp_path / "a", network)
