@@ -14,7 +14,7 @@ PYTHON := .venv/bin/python
 	$(PYTHON) -m pip install --quiet -r requirements.txt
 	touch $@
 
-# What every study is made from: the modules below the scripts (docs/architecture.md) and the packages.
+# What every study is made from: the modules the scripts import (docs/architecture.md), and the install.
 LIBRARY := ltv_system.py mpc.py nn_prediction.py experiment.py plotting.py \
 	$(wildcard harness/*.py dynamics/*.py solvers/*.py predictions/*.py controllers/*.py metrics/*.py systems/*.py) \
 	.venv/installed

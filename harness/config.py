@@ -118,8 +118,13 @@ def expand_presets(argv, _open=()):
 def parse_overrides(defaults, argv):
     """Settings ``defaults`` (name -> value) with the ``--name=value`` overrides of ``argv`` applied
     (``--preset=NAME`` expanded first)."""
+    return _apply(defaults, expand_presets(argv))
+
+
+def _apply(defaults, overrides):
+    """``defaults`` with the ``(argument, origin)`` pairs of :func:`expand_presets` applied."""
     settings = dict(defaults)
-    for arg, origin in expand_presets(argv):
+    for arg, origin in overrides:
         where = f" (in {origin})" if origin else ""
         if arg in ("-h", "--help"):
             lines = [f"  --{name.lower()}={value!r}" for name, value in defaults.items()]
@@ -149,10 +154,10 @@ def configure(namespace, argv=None, validate=None, defaults=None):
     """
     argv = sys.argv[1:] if argv is None else argv
     try:
-        settings = check_folders(parse_overrides(constants(namespace), argv))
+        overrides = expand_presets(argv)
+        settings = check_folders(_apply(constants(namespace), overrides))
         if defaults is not None:
-            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper()
-                     for arg, _ in expand_presets(argv) if "=" in arg}
+            given = {arg[2:].split("=", 1)[0].replace("-", "_").upper() for arg, _ in overrides if "=" in arg}
             values, what = defaults(settings)
             for name, value in values.items():
                 if name in settings and name not in given:

@@ -170,7 +170,7 @@ def read_table(path, columns, producer):
         if written_by != script:
             raise DataError(f"{path} was written by {written_by}, not by {script}: give a folder of "
                             f"`python {producer}`")
-        digest = (record.get("results") or {}).get("files", {}).get(path.name)
+        digest = record.get("results", {}).get("files", {}).get(path.name)
         if digest is not None and file_digest(path) != digest:
             raise DataError(f"{path} does not match the checksum in its settings.json (changed or truncated "
                             f"since it was written): {remake}")
@@ -303,25 +303,25 @@ def folder_fingerprint(folder):
 
 def check_record(record):
     """A ValueError saying what is off unless ``record`` has the shape :func:`write_settings` gives it."""
-    def kind(value, types, what):
-        if not isinstance(value, types):
-            raise ValueError(f"{what} is {type(value).__name__}, not {types[0].__name__}")
+    def kind(value, expected, what):
+        if not isinstance(value, expected):
+            raise ValueError(f"{what} is {type(value).__name__}, not {expected.__name__}")
 
-    kind(record, (dict,), "the record")
-    kind(record.get("settings", {}), (dict,), "settings")
-    kind(record.get("script", ""), (str,), "script")
+    kind(record, dict, "the record")
+    kind(record.get("settings", {}), dict, "settings")
+    kind(record.get("script", ""), str, "script")
     results = record.get("results", {})
-    kind(results, (dict,), "results")
-    kind(results.get("files", {}), (dict,), "results.files")
+    kind(results, dict, "results")
+    kind(results.get("files", {}), dict, "results.files")
     for name, digest in results.get("files", {}).items():
-        kind(digest, (str,), f"the checksum of {name}")
-    kind(results.get("rows", 0), (int,), "results.rows")
-    kind(record.get("inputs", {}), (dict,), "inputs")
-    kind(record.get("tables", {}), (dict,), "tables")
+        kind(digest, str, f"the checksum of {name}")
+    kind(results.get("rows", 0), int, "results.rows")
+    kind(record.get("inputs", {}), dict, "inputs")
+    kind(record.get("tables", {}), dict, "tables")
     for name, table in record.get("tables", {}).items():
-        kind(table, (dict,), f"the record of {name}")
-        kind(table.get("grid"), (dict,), f"the grid of {name}")
-        kind(table.get("keys"), (list,), f"the keys of {name}")
+        kind(table, dict, f"the record of {name}")
+        kind(table.get("grid"), dict, f"the grid of {name}")
+        kind(table.get("keys"), list, f"the keys of {name}")
 
 
 def read_settings(out_dir):
