@@ -216,12 +216,17 @@ def plug_in_parameters(s):
     if "CONTROLLERS" in s:  # a controller's own settings (hedge's compute price), only when it is named
         import controllers
 
+        declared = []  # the PARAMETERS read so far: a subclass's inherited ones are the same settings
         for name in dict.fromkeys(s["CONTROLLERS"]):
             try:
                 cls = controllers.find(name)
             except (KeyError, ValueError):
                 continue  # not a controller: refused by the script's check, naming it
-            own = {key: getattr(value, "default", value) for key, value in getattr(cls, "PARAMETERS", {}).items()}
+            parameters = getattr(cls, "PARAMETERS", {})
+            if any(parameters is one for one in declared):
+                continue
+            declared.append(parameters)
+            own = {key: getattr(value, "default", value) for key, value in parameters.items()}
             clash = sorted(set(own) & set(added))
             if clash:
                 raise config.ConfigError(f"CONTROLLERS {name!r} declares {', '.join(clash)}, which another plug-in has")

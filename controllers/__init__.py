@@ -63,6 +63,7 @@ REGISTRY = {  # name -> import path of its class
     "corrected": "controllers.builtin:Corrected",
     "bootstrap-horizon": "controllers.builtin:BootstrapHorizon",
     "hedge": "controllers.builtin:Hedge",
+    "adaptive-hedge": "controllers.builtin:AdaptiveHedge",
 }
 KINDS = {  # kind of episode -> import path of its bench (the episodes, and the rows of their outcomes)
     "plant": "controllers.plant:Bench",

@@ -10,7 +10,7 @@ time-invariant plant, ``adaptive_varying`` and ``own_varying`` on a time-varying
 
 import numpy as np
 
-from controllers import adaptive_varying, find, hedge, network, own, own_varying, plant, published, windows
+from controllers import adaptive_hedge, adaptive_varying, find, hedge, network, own, own_varying, plant, published, windows
 import mpc
 
 # What a controller says on a kind of episode it lacks: the kind it needs.
@@ -391,9 +391,14 @@ class Hedge(ByKind):
         self.state = np.zeros(len(self.candidates) + 4)  # plant: the learner of the seed (hedge._plant)
         self.learner = hedge.Learner(1 if context.kind == "network" else self.seeds, len(self.candidates))
 
-    def _extra(self, state, D, truncation, weights):
-        """The row's columns: the guarantee, the truncation, the mean horizon of the weights (and their seconds)."""
-        extra = dict(hedge.guarantee(state, len(self.candidates), D, self.steps), hedge_truncation=float(truncation))
+    def _columns(self, b, D):
+        """The guarantee's columns of run b (``hedge.guarantee``)."""
+        state = self.state if self.context.kind == "plant" else self.learner.state[b]
+        return hedge.guarantee(state, len(self.candidates), D, self.steps)
+
+    def _extra(self, b, D, truncation, weights):
+        """Run b's columns: the guarantee, the truncation, the mean horizon of the weights (and their seconds)."""
+        extra = dict(self._columns(b, D), hedge_truncation=float(truncation))
         fixed = [i for i, name in enumerate(self.candidates) if name.startswith("fixed-")]
         k = np.array([int(self.candidates[i][len("fixed-"):]) for i in fixed], float)
         share = weights[:, fixed].sum(axis=1)
@@ -403,15 +408,23 @@ class Hedge(ByKind):
             extra["hedge_seconds_per_step"] = float(np.mean(weights @ (self.price / _price(self.context))))
         return extra
 
-    def plant(self, episode, played):
-        f = np.stack([episode.fixed_run(int(name[len("fixed-"):]))[2] if name.startswith("fixed-")
-                      else hedge.plant_feedforward(episode, played[name].u) for name in self.candidates])
-        _, u, cost, chosen, truncation = hedge.hedge_plant(episode, f, self.state, self.price)
-        self.steps += episode.T
+    def _feedforwards(self, episode, played):
+        """``f [C, T, m]``: every candidate's feedforward on the plant (``u = -K_lqr x + f``)."""
+        return np.stack([episode.fixed_run(int(name[len("fixed-"):]))[2] if name.startswith("fixed-")
+                         else hedge.plant_feedforward(episode, played[name].u) for name in self.candidates])
+
+    def _plant_outcome(self, episode, played, cost, u, chosen, truncation):
+        """The plant's outcome: the horizon of the heaviest candidate at every trace time, the columns."""
         horizons = np.stack([played[name].horizon for name in self.candidates])  # [C, points]
         leader = np.argmax(chosen, axis=1)
         return plant.Outcome(cost, u, horizons[leader, np.arange(leader.size)], np.full((leader.size, self.K), np.nan),
-                             extra=self._extra(self.state, hedge.delay(episode.plant.F), truncation, chosen))
+                             extra=self._extra(0, hedge.delay(episode.plant.F), truncation, chosen))
+
+    def plant(self, episode, played):
+        _, u, cost, chosen, truncation = hedge.hedge_plant(episode, self._feedforwards(episode, played), self.state,
+                                                           self.price)
+        self.steps += episode.T
+        return self._plant_outcome(episode, played, cost, u, chosen, truncation)
 
     def _laws(self, episode, played):
         """``(x, u, weights [S, T, C], D, truncation)`` of hedge over the laws the candidates applied."""
@@ -428,7 +441,7 @@ class Hedge(ByKind):
     def windows(self, episode, played):
         S, T = len(episode.seeds), episode.T
         x, u, weights, D, truncation = self._laws(episode, played)
-        extra = [self._extra(self.learner.state[i], D, truncation[i], weights[i]) for i in range(S)]
+        extra = [self._extra(i, D, truncation[i], weights[i]) for i in range(S)]
         horizons = np.stack([np.broadcast_to(np.asarray(played[name].horizon, float), (S, T))
                              for name in self.candidates], axis=1)  # [S, C, T]
         chosen = np.take_along_axis(horizons, np.argmax(weights, axis=2)[:, None, :], axis=1)[:, 0]
@@ -439,7 +452,27 @@ class Hedge(ByKind):
         horizons = np.stack([np.asarray(played[name].horizon, float) for name in self.candidates])  # [C, T]
         chosen = horizons[np.argmax(weights[0], axis=1), np.arange(episode.T)]
         return network.Outcome(network.trajectory_metrics(episode.system, episode.opt, x[0], u[0]), chosen,
-                               extra=self._extra(self.learner.state[0], D, truncation[0], weights[0]))
+                               extra=self._extra(0, D, truncation[0], weights[0]))
+
+
+
+class AdaptiveHedge(Hedge):
+    """``adaptive-hedge``: hedge's candidates and exact losses, its learner restarted on a geometric cover of time and
+    the restarts mixed as specialists (``adaptive_hedge``): it competes with the best sequence of candidates.
+    """
+
+    def __init__(self, name, context):
+        super().__init__(name, context)
+        self.learner = adaptive_hedge.Learner(self.seeds if context.kind == "windows" else 1, len(self.candidates))
+
+    def _columns(self, b, D):
+        return self.learner.columns(b, D)
+
+    def plant(self, episode, played):
+        _, u, cost, weights, truncation = adaptive_hedge.run_plant(episode, self._feedforwards(episode, played),
+                                                                   self.learner, self.price)
+        self.steps += episode.T
+        return self._plant_outcome(episode, played, cost, u, weights[plant.trace_times(episode.T)], truncation)
 
 
 def _price(context):

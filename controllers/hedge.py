@@ -249,8 +249,8 @@ class Learner:
         self.state = np.zeros((S, C + 4))
         self.C, self.logC = C, np.log(C)
 
-    def start(self):
-        """A new episode: no decision kept."""
+    def start(self, D):
+        """A new episode, of delay D (which this rule does not need; ``adaptive_hedge.Learner``'s cover does): no decision kept."""
         self.decisions = {}  # step -> (p [S, C], eta [S], Lambda [S, C])
         self.deferred = None  # (eta [S], Lambda + l [S, C]) of a revealed step whose term of E waits for the next decision
 
@@ -410,7 +410,7 @@ def hedge_laws(system, opt, K, kff, learner, terminal_cost="myopic", prices=None
         out = np.einsum("scm,mq,scq->sc", e, Hd[s], e) + prices
         return np.where(np.isfinite(out), out, np.inf)
 
-    learner.start()
+    learner.start(D)
     with np.errstate(invalid="ignore", over="ignore"):
         for t in range(T):
             if t >= D:

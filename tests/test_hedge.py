@@ -109,7 +109,7 @@ def _delayed(losses, D):
     """The step-by-step learner on given losses ``[T, C]`` (one batch), revealed D steps late: its state."""
     T, C = losses.shape
     learner = hedge.Learner(1, C)
-    learner.start()
+    learner.start(1)
     weights = np.zeros((T, C))
     for t in range(T):
         if t >= D:

@@ -1,0 +1,246 @@
+"""``adaptive-hedge`` (controllers/adaptive_hedge.py): hedge restarted on a geometric cover, mixed as specialists.
+
+The compiled learner against a plain reference written from the module docstring (lists of
+instances, numpy AdaHedge) on the same delayed losses over several episodes; the stated
+guarantee on random, switching and adversarial losses; that it follows the best sequence of
+candidates where hedge cannot; and the rule end to end through run_adaptive_horizon.py.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from controllers import adaptive_hedge as ah
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _phi(eta, L):
+    if eta == np.inf:
+        return L.min()
+    low = L.min()
+    return low - np.log(np.mean(np.exp(-eta * (L - low)))) / eta
+
+
+class _AdaHedge:
+    """AdaHedge over C candidates on one interval (de Rooij et al. 2014), in numpy."""
+
+    def __init__(self, C):
+        self.L, self.Delta = np.zeros(C), 0.0
+
+    def weights(self):
+        C = self.L.size
+        eta = np.inf if self.Delta == 0.0 else np.log(C) / self.Delta
+        w = (self.L == self.L.min()).astype(float) if eta == np.inf else np.exp(-eta * (self.L - self.L.min()))
+        return w / w.sum(), eta, self.L.copy()
+
+
+def _reference(episodes, D):
+    """The weights ``[T, C]`` of every episode and the rows' columns, by the module docstring, in plain Python."""
+    C = episodes[0].shape[1]
+    k0 = ah.first_level(D)
+    static = {"J": 0, "index": 0, "born": 0, "learner": _AdaHedge(C), "Lambda": 0.0, "mixed": 0.0, "versus": 0.0}
+    instances = [static]  # every instance born so far
+    current = {}  # level -> its awake instance
+    Delta = M = H = static_sum = 0.0
+    totals = np.zeros(C)
+    closed = []  # (interval regret, excess) of the instances closed so far
+    g = 0
+    out = []
+    for loss in episodes:
+        T = loss.shape[0]
+        record = {}
+
+        def reveal(s):
+            nonlocal Delta, M, H, static_sum, totals
+            q, props, eta, awake = record.pop(s)
+            h = {key: props[key][0] @ loss[s] for key in props}
+            mixed = sum(q[key] * h[key] for key in q)
+            weighted = [key for key in q if q[key] > 0]
+            low = min(h[key] for key in weighted)
+            mix = low if eta == np.inf else low - np.log(sum(q[key] * np.exp(-eta * (h[key] - low))
+                                                              for key in weighted)) / eta
+            Delta += max(mixed - mix, 0.0)
+            M, H, static_sum = M + mix, H + mixed, static_sum + h[0]
+            totals = totals + loss[s]
+            for inst in instances:
+                key = inst["J"] if inst["J"] == 0 else (inst["J"], inst["index"])
+                if key in props:
+                    p, eta_J, L_seen = props[key]
+                    learner = inst["learner"]
+                    gap = h[key] - (_phi(eta_J, L_seen + loss[s]) - _phi(eta_J, L_seen))
+                    learner.Delta += max(gap, 0.0)
+                    learner.L = learner.L + loss[s]
+                    inst["mixed"] += mixed
+                    if key in awake:
+                        inst["versus"] += mixed - h[key]
+                    inst["Lambda"] += h[key] if key in awake else mix
+                else:
+                    inst["Lambda"] += mix
+
+        for t in range(T):
+            if t >= D:
+                reveal(t - D)
+            for level in range(ah.LEVELS):
+                length = 2 ** (k0 + level)
+                if g > 0 and g % length == 0:
+                    index = g // length
+                    old = [inst for inst in instances if inst["J"] == level + 1 and inst["index"] == index - 2]
+                    for inst in old:  # the previous-but-one instance: every step revealed
+                        closed.append((inst["mixed"] - inst["learner"].L.min(),
+                                       inst["versus"] - Delta * (1 + np.log(2 * ah.LEVELS * inst["index"]
+                                                                          * (inst["index"] + 1)))))
+                    born = {"J": level + 1, "index": index, "born": g, "learner": _AdaHedge(C), "Lambda": M,
+                            "mixed": 0.0, "versus": 0.0}
+                    instances.append(born)
+                    current[level] = born
+            existing = [static] + list(current.values())
+            props = {}
+            for inst in existing:
+                key = 0 if inst["J"] == 0 else (inst["J"], inst["index"])
+                props[key] = inst["learner"].weights()
+            # awake once its first loss is revealed (hedge's learner from the start)
+            awake = [inst for inst in existing if inst["J"] == 0 or g >= inst["born"] + D]
+            prior = {(0 if inst["J"] == 0 else (inst["J"], inst["index"])):
+                     (0.5 if inst["J"] == 0 else 1 / (2 * ah.LEVELS * inst["index"] * (inst["index"] + 1)))
+                     for inst in awake}
+            lam = {(0 if inst["J"] == 0 else (inst["J"], inst["index"])): inst["Lambda"] for inst in awake}
+            eta = np.inf if Delta == 0.0 else 1.0 / Delta
+            low = min(lam.values())
+            w = {key: prior[key] * (float(lam[key] == low) if eta == np.inf else np.exp(-eta * (lam[key] - low)))
+                 for key in lam}
+            total = sum(w.values())
+            q = {key: w[key] / total for key in w}
+            record[t] = (q, props, eta, set(q))
+            out.append(sum(q[key] * props[key][0] for key in q))
+            g += 1
+        for s in range(max(T - D, 0), T):
+            reveal(s)
+    return np.array(out), {"hedge_mixed": H, "hedge_best_loss": totals.min(), "adaptive_static": static_sum,
+                           "hedge_gaps": Delta, "closed": closed, "instances": instances}
+
+
+def _compiled(episodes, D, stepwise):
+    learner = ah.Learner(1, episodes[0].shape[1])
+    weights = []
+    for loss in episodes:
+        if not stepwise:
+            weights.append(learner.episode(loss[None], D)[0])
+            continue
+        T = loss.shape[0]
+        learner.start(D)
+        w = np.zeros(loss.shape)
+        for t in range(T):
+            if t >= D:
+                learner.reveal(t - D, loss[None, t - D])
+            w[t] = learner.decide(t)[0]
+        for s in range(max(T - D, 0), T):
+            learner.reveal(s, loss[None, s], last=s == T - 1)
+        weights.append(w)
+    return np.concatenate(weights), learner.columns(0, D)
+
+
+def _switching(rng, T, C, switches):
+    """Uniform losses where a different candidate is 0.4 better on each of ``switches + 1`` equal stretches."""
+    losses = rng.uniform(size=(T, C))
+    for piece, stretch in enumerate(np.array_split(np.arange(T), switches + 1)):
+        losses[stretch, piece % C] -= 0.4
+    return np.clip(losses, 0.0, None)
+
+
+@pytest.mark.parametrize("D, lengths", [(1, (300, 200, 500)), (3, (700,)), (6, (150, 150, 150, 150))])
+def test_the_compiled_rule_equals_a_plain_reference_and_its_stepwise_form(D, lengths):
+    rng = np.random.default_rng(D)
+    episodes = [_switching(rng, T, 4, 3) * rng.uniform(0.5, 2.0) for T in lengths]
+    reference, row = _reference(episodes, D)
+    for stepwise in (False, True):
+        weights, columns = _compiled(episodes, D, stepwise)
+        np.testing.assert_allclose(weights, reference, rtol=1e-10, atol=1e-12)
+        for key in ("hedge_mixed", "hedge_best_loss", "adaptive_static", "hedge_gaps"):
+            assert columns[key] == pytest.approx(row[key], rel=1e-10, abs=1e-12)
+    assert np.allclose(weights.sum(axis=1), 1.0)
+    # the largest interval regret: over the closed instances and those still open at the end
+    open_ = [(inst["mixed"] - inst["learner"].L.min()) for inst in row["instances"][1:]]
+    largest = max([regret for regret, _ in row["closed"]] + open_)
+    assert columns["adaptive_interval_regret"] == pytest.approx(largest, rel=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["iid", "switching", "adversarial"])
+def test_without_delay_the_bound_holds_on_every_interval_of_the_cover_and_against_hedge(kind):
+    rng = np.random.default_rng(7)
+    T, C = 3000, 5
+    if kind == "iid":
+        losses = rng.exponential(size=(T, C)) * rng.uniform(0.5, 1.5, size=C)
+    elif kind == "switching":
+        losses = _switching(rng, T, C, 6)
+    else:  # the heaviest candidate of the rule's own learner gets loss 1
+        losses = np.zeros((T, C))
+        learner = ah.Learner(1, C)
+        learner.start(1)
+        for t in range(T):
+            if t >= 1:
+                learner.reveal(t - 1, losses[None, t - 1])
+            losses[t, np.argmax(learner.decide(t)[0])] = 1.0
+        learner.reveal(T - 1, losses[None, T - 1])
+    weights, row = _compiled([losses], 1, stepwise=False)
+    assert row["hedge_mixed"] == pytest.approx((weights * losses).sum(), rel=1e-12)
+    assert row["hedge_mixed"] <= row["adaptive_bound"] + 1e-9 * row["hedge_mixed"]
+    assert row["adaptive_excess"] <= 1e-9 * max(1.0, row["hedge_mixed"])
+    assert row["hedge_gaps"] <= row["hedge_worst_case"]
+
+
+def test_it_follows_the_best_sequence_of_candidates_where_hedge_pays_each_switch():
+    rng = np.random.default_rng(3)
+    T, C, D = 20_000, 3, 10
+    losses = _switching(rng, T, C, 4)
+    weights, row = _compiled([losses], D, stepwise=False)
+    sequence = sum(losses[stretch, piece % C].sum()
+                   for piece, stretch in enumerate(np.array_split(np.arange(T), 5)))
+    best = losses.sum(axis=0).min()
+    # hedge (its own learner inside) is near the best single candidate, far from the best sequence
+    assert row["adaptive_static"] > sequence + 0.15 * T
+    assert row["adaptive_static"] < best + 0.05 * T
+    # the rule is within 6% of the best sequence with 4 switches (5.2% measured), hedge 106% above it
+    assert row["hedge_mixed"] < 1.06 * sequence
+    # scale-free: the same weights for losses in other units
+    scaled, _ = _compiled([1e6 * losses], D, stepwise=False)
+    np.testing.assert_allclose(scaled, weights, rtol=1e-9, atol=1e-12)
+
+
+def test_one_candidate_gets_every_weight_and_a_failing_one_none():
+    losses = np.random.default_rng(2).uniform(size=(600, 1))
+    weights, _ = _compiled([losses], 5, stepwise=False)
+    np.testing.assert_allclose(weights, 1.0, rtol=0.0, atol=1e-14)  # the mixture's weights sum to 1 in rounding
+    losses = np.random.default_rng(2).uniform(size=(600, 3))
+    losses[100:, 1] = np.nan
+    weights, row = _compiled([losses], 5, stepwise=True)
+    assert np.all(weights[120:, 1] == 0.0) and np.all(np.isfinite(weights))
+    assert np.isfinite(row["hedge_best_loss"])
+
+
+@pytest.mark.script
+def test_adaptive_hedge_runs_on_the_benchmark_and_the_papers_system_beside_hedge(tmp_path):
+    def run(out, *args):
+        subprocess.run([sys.executable, str(ROOT / "run_adaptive_horizon.py"), f"--out_dir={tmp_path / out}", *args],
+                       check=True, capture_output=True, text=True, cwd=ROOT)
+        return pd.read_csv(tmp_path / out / "results.csv")
+
+    table = run("plant", "--episode_length=1500", "--episodes=2", "--controllers=fixed,least-squares,hedge,adaptive-hedge")
+    rows = table[table.controller == "adaptive-hedge"]
+    assert len(rows) == 2
+    assert (rows.regret <= rows.hedge_mixed * (1 + 1e-9)).all()  # Jensen: the mean of the inputs
+    assert (rows.hedge_mixed <= rows.adaptive_bound * (1 + 1e-9)).all()
+    # hedge's own learner inside it is hedge
+    assert rows.adaptive_static.to_numpy() == pytest.approx(table[table.controller == "hedge"].hedge_mixed.to_numpy(),
+                                                            rel=1e-9)
+    table = run("ltv", "--system=ltv", "--terminal_cost=myopic", "--horizons=1..4", "--episode_length=40",
+                "--seeds=0,1", "--episodes=3", "--noise_model=iid", "--noise_types=disturbance", "--noise_strengths=0.1",
+                "--controllers=fixed,corrected,hedge,adaptive-hedge")
+    rows = table[table.controller == "adaptive-hedge"]
+    assert len(rows) == 6 and not rows.diverged.any()
+    assert (rows.regret <= rows.hedge_mixed * (1 + 1e-9)).all()
+    assert (rows.hedge_truncation.abs() <= 1e-6 * rows.regret).all()
