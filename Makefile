@@ -166,10 +166,11 @@ building-year: data/online_building_year/settings.json figures/.plot_building
 
 # --- the suite of instances for hedge (not part of `figures`) ----------------------------------
 
-# Every online controller and hedge over them on the instances of presets/suite_*.txt: the GAPS/BAPS
-# benchmark at T = 10^4 and 10^6, the paper's system with every error model (disturbance and full
-# errors), the network's predictions, the building's four season weeks, and the instances of
-# published papers (docs/instances.md); plot_suite.py's figure and table of them (metrics/suite.py).
+# Every online controller and the rules over them (hedge, adaptive-hedge) on the instances of
+# presets/suite_*.txt: the GAPS/BAPS benchmark at T = 10^4 and 10^6, the paper's system with every
+# error model (disturbance and full errors), the network's predictions, the building's four season
+# weeks, the instances of published papers (docs/instances.md), and two long episodes that change
+# regime; plot_suite.py's figure and table of them (metrics/suite.py).
 suite_model = $(if $(filter growing decaying,$(1)),$(1):0.5,$(1))
 data/suite_paper_%/settings.json: run_adaptive_horizon.py $(LIBRARY) presets/suite_paper.txt
 	$(PYTHON) $< --preset=suite_paper --noise_model=$(call suite_model,$*) --out_dir=$(@D) $(FRESH)
@@ -184,9 +185,11 @@ data/suite_benchmark_1e6/settings.json: presets/suite_benchmark.txt
 data/suite_paper5/settings.json: presets/suite_paper.txt
 data/suite_network/settings.json: presets/network_adaptive.txt data/nn_prediction/settings.json
 $(foreach name,robot_tracking ev_charging lac slow_target,$(eval data/suite_$(name)/settings.json: presets/paper_$(name).txt))
+data/suite_lac_long/settings.json: presets/suite_lac.txt presets/paper_lac.txt
+data/suite_regime_long/settings.json: presets/suite_paper.txt
 SUITE := benchmark benchmark_1e6 paper_iid paper_cumulative paper_regime paper_growing paper_decaying \
 	paper_full_iid paper_full_regime paper_full_growing paper_full_decaying paper5 network \
-	$(SEASONS:%=building_%) robot_tracking ev_charging lac slow_target
+	$(SEASONS:%=building_%) robot_tracking ev_charging lac slow_target lac_long regime_long
 figures/.plot_suite: plot_suite.py $(LIBRARY) $(SUITE:%=data/suite_%/settings.json)
 	$(PYTHON) $<
 	$(STAMP)

@@ -295,7 +295,7 @@ def parallel_sweep(s):
 
 def adaptive_controllers(T):
     """Rows of the adaptive-horizon benchmark at T: the script end to end, one fixed horizon, each controller."""
-    from controllers import hedge, own, plant, published
+    from controllers import adaptive_hedge, hedge, own, plant, published
     from predictions import noise_models
     import run_adaptive_horizon
     from systems import double_integrator
@@ -341,6 +341,12 @@ def adaptive_controllers(T):
     rows.append({"measurement": f"adaptive benchmark T = {T}, hedge over {len(f)} candidates' runs, its own [s]",
                  "episodes": 1, "value": seconds})
     print(f"  hedge over the {len(f)} candidates' runs (its own overhead): {seconds:.2f} s")
+    t0 = time.perf_counter()
+    adaptive_hedge.run_plant(episode, f, adaptive_hedge.Learner(1, len(f)))
+    seconds = time.perf_counter() - t0
+    rows.append({"measurement": f"adaptive benchmark T = {T}, adaptive-hedge over {len(f)} candidates' runs, its own [s]",
+                 "episodes": 1, "value": seconds})
+    print(f"  adaptive-hedge over the same runs (its own overhead): {seconds:.2f} s")
     return rows
 
 

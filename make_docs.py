@@ -189,16 +189,18 @@ def network_table(table):
 
 
 def suite_tables(ratios, lengths):
-    """The two tables of the suite (docs/results.md): hedge on every instance, and every controller's mean cost ratio.
+    """The two tables of the suite (docs/results.md): the rules on every instance, and every controller's mean cost ratio.
 
     ``ratios``: ``metrics.suite.ratios`` of every instance; ``lengths``: instance -> its episode length T.
     """
-    rule = ratios[ratios["controller"] == suite.RULE]
     first = []
-    for instance, one in rule.groupby("instance", sort=False):
-        first.append(f"| {instance} | {lengths[instance]} | {len(one)} | {one['cost_ratio'].mean():.4f} | "
-                     f"{one['cost_ratio'].max():.4f} | {one['regret_ratio'].mean():.3g} | {one['regret_ratio'].max():.3g} | "
-                     f"{'yes' if one['guarantee_held'].all() else 'NO'} |")
+    for instance, cases in ratios.groupby("instance", sort=False):
+        rule, adaptive = (cases[cases["controller"] == name] for name in suite.RULES)
+        held = pd.concat([rule, adaptive])["guarantee_held"]
+        first.append(f"| {instance} | {lengths[instance]} | {len(rule)} | {rule['cost_ratio'].mean():.4f} | "
+                     f"{rule['cost_ratio'].max():.4f} | {rule['regret_ratio'].mean():.3g} | {rule['regret_ratio'].max():.3g} | "
+                     f"{adaptive['cost_ratio'].mean():.4f} | {adaptive['cost_ratio'].max():.4f} | "
+                     f"{'yes' if held.all() else 'NO'} |")
     table = suite.per_instance(ratios, "cost_ratio")
     second = ["| instance | " + " | ".join(f"`{name}`" for name in table.columns) + " |"]
     for instance, row in table.iterrows():
@@ -278,7 +280,7 @@ def main(argv=None):
             ratios.append(suite.ratios(table, name))
             lengths[name] = int(table["episode_length"].iloc[0])
         first, second = suite_tables(pd.concat(ratios, ignore_index=True), lengths)
-        tables += [("results.md", "hedge on the suite", first), ("results.md", "the suite's controllers", second)]
+        tables += [("results.md", "the rules on the suite", first), ("results.md", "the suite's controllers", second)]
     else:
         print(f"skipping the suite's tables: {', '.join(str(p) for p in folders if not p.is_file())} missing "
               "(`make suite` makes them)")

@@ -9,8 +9,8 @@ axes: a noise strength, a forecaster, a checkpoint), mean over its seeds and epi
   regret over its regret (right, the stricter: OPT's cost removed; the median, since a case with
   exact predictions has a best regret near 0). 1 is the best candidate; below 1 beats it.
 
-It prints the table of every case (hedge's ratios, the best candidate, whether hedge's guarantee
-held in every episode) and, per instance, the controllers' mean ratios. A missing folder is
+It prints the table of every case (the rules' ratios, hedge and adaptive-hedge, the best candidate,
+whether the rule's guarantee held in every episode) and, per instance, the controllers' mean ratios. A missing folder is
 skipped.
 
     python plot_suite.py
@@ -74,11 +74,11 @@ def main(argv=None):
         return
     keys = [c for c in ratios.columns if c not in ("instance", "controller", "cost", "regret", "best", "cost_ratio",
                                                    "regret_ratio", "episodes", "guarantee_held")]
-    rule = ratios[ratios["controller"] == suite.RULE].copy()
-    rule["case"] = [suite.case_label(row, keys) for _, row in rule.iterrows()]
-    print("hedge on every case: cost and regret over the best single online candidate's")
-    print(rule[["instance", "case", "best", "cost_ratio", "regret_ratio", "episodes", "guarantee_held"]].to_string(
-        index=False, float_format=lambda v: f"{v:.4g}"))
+    rules = ratios[ratios["controller"].isin(list(suite.RULES))].copy()
+    rules["case"] = [suite.case_label(row, keys) for _, row in rules.iterrows()]
+    print("the rules on every case: cost and regret over the best single online candidate's")
+    print(rules[["instance", "case", "controller", "best", "cost_ratio", "regret_ratio", "episodes",
+                 "guarantee_held"]].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print("per instance, the mean over its cases of the cost ratio")
     print(suite.per_instance(ratios, "cost_ratio").to_string(float_format=lambda v: f"{v:.4g}"))
     plot(ratios, s)

@@ -33,28 +33,33 @@ with ``Lambda`` equal to the mix losses revealed by its birth; ``Delta`` sums th
 pi_J exp(-eta Lambda_J)) / eta`` over every learner that can exist rises by exactly m_t at step t,
 and it does not decrease as eta falls; so ``sum_t m_t <= Phi(eta_end, Lambda_end) <= Lambda_J +
 ln(1/pi_J) / eta_end`` for every J. ``Lambda_J`` minus the mix losses is the sum over J's awake
-steps A_J of ``h_{t,J} - m_t``, so without delay, for every instance J and every candidate i,
+steps A_J of ``h_{t,J} - m_t``; with ``eta_end = 1 / Delta`` and ``h_t = m_t + delta_t``, for every
+instance J and every candidate i,
 
-    sum_{t in A_J} (l_t(u_t) - h_{t,J})  <=  sum_{t in A_J} (h_t - h_{t,J})  <=  Delta (1 + ln(1/pi_J)),
+    sum_{t in A_J} (l_t(u_t) - h_{t,J})  <=  sum_{t in A_J} (h_t - h_{t,J})  <=  Delta (1 + ln(1/pi_J)) + E_J.
 
-and ``sum_{t in A_J} (h_{t,J} - l_{t,i})`` is the learner's own regret on its awake steps, at most
-hedge's bound ``2 Delta_J + E_J`` on its interval plus ``D S`` (S the largest range of one step's
+**With the delay** the rule decides from the losses of the steps <= t - D; the argument is made for
+``q~_t``, the weights it would have had at t with every loss before t (computed when step t is
+revealed, all earlier steps being revealed by then, at the same eta_t): ``m_t``, ``delta_t`` and
+``Delta`` are those of ``q~_t``, and ``E_J = sum_{t in A_J} (h_t - q~_t . h_{t,.})`` is the price of
+the delay, measured (0 without delay), as hedge's E. The bound then holds on every run, exactly.
+``sum_{t in A_J} (h_{t,J} - l_{t,i})`` is the learner's own regret on its awake steps, at most
+hedge's bound ``2 Delta_J + E'_J`` on its interval plus ``D S`` (S the largest range of one step's
 losses), as is each of the D steps before it wakes. So on every interval of the cover the rule's
-regret against any candidate is at most ``Delta (1 + ln(1/pi_J)) + 2 Delta_J + E_J + 2 D S``, and
-on the whole run (J = hedge's learner, ``pi = 1/2``) it is at most hedge's own mixed loss plus
-``Delta (1 + ln 2)``. Any interval I splits into at most ``2 log2 |I|`` consecutive intervals of
+regret against any candidate is at most ``Delta (1 + ln(1/pi_J)) + E_J + 2 Delta_J + E'_J + 2 D S``,
+and on the whole run (J = hedge's learner, ``pi = 1/2``) it is at most hedge's own mixed loss plus
+``Delta (1 + ln 2) + E``. Any interval I splits into at most ``2 log2 |I|`` consecutive intervals of
 the cover and two ends shorter than ``2^k0``: the rule's regret on I against any candidate, and so
 against the best sequence of candidates with its switches at those points, is the sum of those
 terms. ``Delta <= S sqrt(3 T / 2) + (2 D - 1) S`` by hedge's argument with ln C replaced by 1; the
-bound is weakly adaptive (``Delta`` grows with the whole run T, not with |I|). With the delay D the
-first inequality carries a price of the delay as hedge's does; it is measured, not bounded:
-``adaptive_excess`` is the largest ``sum_{t in A_J} (h_t - h_{t,J}) - Delta (1 + ln(1/pi_J))``
-over the instances, <= 0 when the inequality held on every one.
+bound is weakly adaptive (``Delta`` grows with the whole run T, not with |I|).
+``adaptive_excess``, the largest ``sum_{t in A_J} (q~_t . h_{t,.} - h_{t,J}) - Delta (1 +
+ln(1/pi_J))`` over the instances, is <= 0 on every run: the tests and the suite check it.
 
 **Rows.** ``hedge_mixed`` (the sum of ``h_t``), ``hedge_best_loss`` (the best candidate's sum),
 ``adaptive_static`` (the sum of hedge's own ``h_{t,0}``), ``hedge_gaps`` (Delta),
-``adaptive_bound`` (``adaptive_static + Delta (1 + ln 2)``: the rule against hedge, the
-inequality above with J the whole run), ``hedge_worst_case`` (the bound on Delta),
+``hedge_delay_price`` (E over the whole run), ``adaptive_bound`` (``adaptive_static + Delta (1 +
+ln 2) + E``: the rule against hedge, the inequality above with J the whole run), ``hedge_worst_case`` (the bound on Delta),
 ``adaptive_interval_regret`` (the largest ``sum_{t in J} h_t`` minus the best candidate's sum on an
 interval J of the cover; NaN before the first), ``adaptive_excess`` and ``hedge_delay`` (D).
 """
@@ -67,12 +72,13 @@ from controllers import hedge, plant as plant_module
 LEVELS = 40  # the cover's levels k0 .. k0 + LEVELS - 1 (intervals up to 2^(k0 + 39) steps)
 
 # columns of a learner's row in ``slots [J, SLOT]``: J = 0 hedge's learner, J = 1 + level
-DELTA, BORN, INDEX, LAMBDA, MIXED, VERSUS, PREV_BORN, PREV_MIXED, PREV_VERSUS, PREV_INDEX = range(10)
-SLOT = 10
+DELTA, BORN, INDEX, LAMBDA, MIXED, VERSUS, PREV_BORN, PREV_MIXED, PREV_VERSUS, PREV_INDEX, PREV_LAMBDA = range(11)
+SLOT = 11
 # columns of ``totals [C + TOTAL]`` after the candidates' sums: the steps decided, the mixture's Delta, the
-# mix losses' sum, the mixed loss, hedge's own, the largest range, the largest interval regret, the largest excess
-STEPS, GAPS, MIX, H, STATIC, RANGE, INTERVAL, EXCESS = range(8)
-TOTAL = 8
+# mix losses' sum, the mixed loss, hedge's own, the largest range, the largest interval regret, the largest
+# excess, the price of the delay
+STEPS, GAPS, MIX, H, STATIC, RANGE, INTERVAL, EXCESS, DELAY_PRICE = range(9)
+TOTAL = 9
 
 
 def first_level(D):
@@ -123,6 +129,7 @@ def _decide(k0, D, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake, pla
                 _close(slots, L_prev, totals, J, C)
             slots[J, PREV_BORN], slots[J, PREV_MIXED] = slots[J, BORN], slots[J, MIXED]
             slots[J, PREV_VERSUS], slots[J, PREV_INDEX] = slots[J, VERSUS], slots[J, INDEX]
+            slots[J, PREV_LAMBDA] = slots[J, LAMBDA]
             L_prev[J] = L[J]
             L[J] = 0.0
             slots[J, DELTA], slots[J, MIXED], slots[J, VERSUS] = 0.0, 0.0, 0.0
@@ -161,30 +168,57 @@ def _decide(k0, D, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake, pla
 
 @njit(cache=True, error_model="numpy")
 def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
-    """Step s's losses ``loss [C]`` (non-finite: +inf), with the record of its decision."""
+    """Step s's losses ``loss [C]`` (non-finite: +inf), with the record of its decision.
+
+    The gaps, the mix loss of the sleeping learners and the bound are those of ``q~_s``, the weights
+    the mixture would have had at s with every loss before s revealed (the module docstring): every
+    step before s is revealed by now, so ``q~_s`` is the mixture's weights at its current sums.
+    """
     nJ, C = L.shape
     h = np.full(nJ, np.inf)
+    lam = np.full(nJ, np.inf)  # the sums of the instances awake at s, every step before s in them
     mixed, low = 0.0, np.inf
     for J in range(nJ):
         if born[J] >= 0.0:
             h[J] = hedge._mixed(p[J], loss)
         if q[J] > 0.0:
             mixed += q[J] * h[J]
-            low = min(low, h[J])
-    # the mix loss m (the least h at eta = inf); the learners of infinite h are left out
-    if eta[nJ] == np.inf or not np.isfinite(low):
-        mix = low
+        if awake[J] > 0.0:
+            lam[J] = slots[J, LAMBDA] if born[J] == slots[J, BORN] else slots[J, PREV_LAMBDA]
+            low = min(low, lam[J])
+    # q~ at the decision's eta: as _decide, on the sums with every step before s
+    wanted = np.zeros(nJ)
+    total = 0.0
+    for J in range(nJ):
+        if awake[J] > 0.0 and np.isfinite(lam[J]):
+            index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
+            prior = np.exp(-_log_prior(J, index))
+            if eta[nJ] == np.inf:
+                wanted[J] = prior if lam[J] == low else 0.0
+            else:
+                wanted[J] = prior * np.exp(-eta[nJ] * (lam[J] - low))
+            total += wanted[J]
+    ideal, least = 0.0, np.inf
+    for J in range(nJ):
+        wanted[J] /= total
+        if wanted[J] > 0.0:
+            ideal += wanted[J] * h[J]
+            least = min(least, h[J])
+    # the mix loss m~ of q~ (the least h at eta = inf); the learners of infinite h are left out
+    if eta[nJ] == np.inf or not np.isfinite(least):
+        mix = least
     else:
         acc = 0.0
         for J in range(nJ):
-            if q[J] > 0.0 and np.isfinite(h[J]):
-                acc += q[J] * np.exp(-eta[nJ] * (h[J] - low))
-        mix = low - np.log(acc) / eta[nJ]
-    if np.isfinite(mixed):
-        totals[C + GAPS] += max(mixed - mix, 0.0)
+            if wanted[J] > 0.0 and np.isfinite(h[J]):
+                acc += wanted[J] * np.exp(-eta[nJ] * (h[J] - least))
+        mix = least - np.log(acc) / eta[nJ]
+    if np.isfinite(ideal):
+        totals[C + GAPS] += max(ideal - mix, 0.0)
     totals[C + MIX] += mix
     totals[C + H] += mixed
     totals[C + STATIC] += h[0]
+    totals[C + DELAY_PRICE] += mixed - ideal
     lo, hi = np.inf, -np.inf
     for i in range(C):
         totals[i] += loss[i]
@@ -193,8 +227,8 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
     totals[C + RANGE] = max(totals[C + RANGE], hi - lo)
     after = np.empty(C)
     for J in range(nJ):
-        current = born[J] >= 0.0 and born[J] == slots[J, BORN]
-        if current:  # a step of the current instance's interval: its learner learns it, awake or not
+        own = h[J] if awake[J] > 0.0 else mix  # the meta's loss of the instance awake at s: its own, else m~
+        if born[J] >= 0.0 and born[J] == slots[J, BORN]:  # a step of the current instance: learnt, awake or not
             for i in range(C):
                 after[i] = L_seen[J, i] + loss[i]
             gap = h[J] - (hedge._phi(eta[J], after) - hedge._phi(eta[J], L_seen[J]))
@@ -204,15 +238,17 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
                 L[J, i] += loss[i]
             slots[J, MIXED] += mixed
             if awake[J] > 0.0:
-                slots[J, VERSUS] += mixed - h[J]
-        elif born[J] >= 0.0 and born[J] == slots[J, PREV_BORN]:  # the previous instance, revealing its last steps
-            for i in range(C):
-                L_prev[J, i] += loss[i]
-            slots[J, PREV_MIXED] += mixed
-            if awake[J] > 0.0:
-                slots[J, PREV_VERSUS] += mixed - h[J]
-        # the meta's loss of the slot's current instance: its own while awake, else the mix loss
-        slots[J, LAMBDA] += h[J] if current and awake[J] > 0.0 else mix
+                slots[J, VERSUS] += ideal - h[J]
+            slots[J, LAMBDA] += own
+        else:  # the current instance was not yet born: asleep
+            slots[J, LAMBDA] += mix
+            if born[J] >= 0.0 and born[J] == slots[J, PREV_BORN]:  # the previous instance, its last steps
+                for i in range(C):
+                    L_prev[J, i] += loss[i]
+                slots[J, PREV_MIXED] += mixed
+                if awake[J] > 0.0:
+                    slots[J, PREV_VERSUS] += ideal - h[J]
+                slots[J, PREV_LAMBDA] += own
 
 
 @njit(cache=True, error_model="numpy")
@@ -304,7 +340,8 @@ class Learner:
         gaps = float(totals[C + GAPS])
         return {"hedge_mixed": float(totals[C + H]), "hedge_best_loss": float(best.min()) if best.size else np.inf,
                 "adaptive_static": float(totals[C + STATIC]), "hedge_gaps": gaps,
-                "adaptive_bound": float(totals[C + STATIC]) + gaps * (1.0 + np.log(2.0)),
+                "hedge_delay_price": float(totals[C + DELAY_PRICE]),
+                "adaptive_bound": float(totals[C + STATIC]) + gaps * (1.0 + np.log(2.0)) + float(totals[C + DELAY_PRICE]),
                 "hedge_worst_case": float(S_range * np.sqrt(1.5 * T) + (2 * D - 1) * S_range),
                 "adaptive_interval_regret": _finite(finished[C + INTERVAL]),
                 "adaptive_excess": _finite(finished[C + EXCESS]), "hedge_delay": D}

@@ -4,12 +4,13 @@ A *case* of an instance is one entry of its prediction axes (a noise setting and
 forecaster, a checkpoint). For each case, over its seeds and episodes, the mean cost of every
 controller, and the best single candidate: the online controller of least mean cost among those
 that choose as they run (not ``HINDSIGHT``: a choice made after the episode, or told the error
-statistics; not ``hedge``, which chooses among the others). Ratios: mean cost over the best's
+statistics; not the ``RULES``, ``hedge`` and ``adaptive-hedge``, which choose among the others). Ratios: mean cost over the best's
 (the issue's measure), and mean regret over the best's regret (the stricter one: OPT's cost
 removed). A controller that diverged in any episode of a case has an infinite mean there.
 
-For ``hedge`` the case's rows also say whether its guarantee held in every episode: its regret at
-most its mixed loss (the mean of the inputs, Jensen) and that at most its bound.
+For each rule the case's rows also say whether its guarantee held in every episode: its regret at
+most its mixed loss (the mean of the inputs, Jensen) and that at most its bound (``hedge_bound``:
+against the best candidate; ``adaptive_bound``: adaptive-hedge's against hedge's own learner).
 """
 
 import numpy as np
@@ -18,9 +19,10 @@ import pandas as pd
 INSTANCES = ("benchmark", "benchmark_1e6", "paper_iid", "paper_cumulative", "paper_regime", "paper_growing",
              "paper_decaying", "paper_full_iid", "paper_full_regime", "paper_full_growing", "paper_full_decaying",
              "paper5", "network", "building_winter", "building_spring", "building_summer", "building_autumn",
-             "robot_tracking", "ev_charging", "lac", "slow_target")  # `make suite`'s instances: data/suite_<name>
+             "robot_tracking", "ev_charging", "lac", "slow_target", "lac_long",
+             "regime_long")  # `make suite`'s instances: data/suite_<name>
 HINDSIGHT = ("best-fixed", "gaps-final", "oracle-statistics")  # not online candidates
-RULE = "hedge"
+RULES = {"hedge": "hedge_bound", "adaptive-hedge": "adaptive_bound"}  # the rules over the candidates: their bound's column
 _ROW = ("seed", "episode", "cost", "cost_vs_lqr", "opt_cost", "regret", "diverged")  # after a row's case columns
 
 
@@ -43,15 +45,15 @@ def ratios(table, instance):
         for name, one in group.groupby("controller", sort=False):
             bad = one["diverged"].astype(bool).any()
             means[name] = (np.inf, np.inf) if bad else (one["cost"].mean(), one["regret"].mean())
-        candidates = {name: m for name, m in means.items() if name not in HINDSIGHT and name != RULE}
+        candidates = {name: m for name, m in means.items() if name not in HINDSIGHT and name not in RULES}
         best = min(candidates, key=lambda name: candidates[name][0])
         best_cost, best_regret = candidates[best]
         for name, (cost, regret) in means.items():
             one = group[group["controller"] == name]
             held = np.nan
-            if name == RULE and "hedge_bound" in one:
+            if name in RULES and RULES[name] in one:
                 held = bool(((one["regret"] <= one["hedge_mixed"] * (1 + 1e-9))
-                             & (one["hedge_mixed"] <= one["hedge_bound"] * (1 + 1e-9))).all())
+                             & (one["hedge_mixed"] <= one[RULES[name]] * (1 + 1e-9))).all())
             rows.append({"instance": instance, **dict(zip(keys, case)), "controller": name, "cost": cost,
                          "regret": regret, "best": best, "cost_ratio": cost / best_cost,
                          "regret_ratio": regret / best_regret if best_regret > 0 else np.nan,
@@ -61,9 +63,9 @@ def ratios(table, instance):
 
 def per_instance(ratios, value, how="mean"):
     """``[instances, controllers]``: the ``how`` ("mean" or "median") over each instance's cases of ``value`` (a
-    column of :func:`ratios`), hedge first and then in order of appearance, the fixed horizons left out."""
+    column of :func:`ratios`), the rules first and then in order of appearance, the fixed horizons left out."""
     table = ratios.groupby(["instance", "controller"], sort=False)[value].agg(how).unstack("controller")
-    order = [RULE] + [name for name in dict.fromkeys(ratios["controller"]) if not name.startswith("fixed-")]
+    order = list(RULES) + [name for name in dict.fromkeys(ratios["controller"]) if not name.startswith("fixed-")]
     return table.reindex(columns=[name for name in dict.fromkeys(order) if name in table.columns])
 
 

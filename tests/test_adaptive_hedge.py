@@ -39,14 +39,31 @@ class _AdaHedge:
         return w / w.sum(), eta, self.L.copy()
 
 
+def _key(inst):
+    return 0 if inst["J"] == 0 else (inst["J"], inst["index"])
+
+
+def _prior(inst):
+    return 0.5 if inst["J"] == 0 else 1 / (2 * ah.LEVELS * inst["index"] * (inst["index"] + 1))
+
+
+def _mixture(awake, eta):
+    """``{key: weight}``: ``pi exp(-eta Lambda)`` over the awake instances, normalised (the least Lambda at eta = inf)."""
+    low = min(inst["Lambda"] for inst in awake)
+    w = {_key(inst): _prior(inst) * (float(inst["Lambda"] == low) if eta == np.inf
+                                     else np.exp(-eta * (inst["Lambda"] - low))) for inst in awake}
+    total = sum(w.values())
+    return {key: value / total for key, value in w.items()}
+
+
 def _reference(episodes, D):
     """The weights ``[T, C]`` of every episode and the rows' columns, by the module docstring, in plain Python."""
     C = episodes[0].shape[1]
     k0 = ah.first_level(D)
     static = {"J": 0, "index": 0, "born": 0, "learner": _AdaHedge(C), "Lambda": 0.0, "mixed": 0.0, "versus": 0.0}
     instances = [static]  # every instance born so far
-    current = {}  # level -> its awake instance
-    Delta = M = H = static_sum = 0.0
+    current = {}  # level -> its newest instance
+    Delta = M = H = static_sum = delay_price = 0.0
     totals = np.zeros(C)
     closed = []  # (interval regret, excess) of the instances closed so far
     g = 0
@@ -56,19 +73,23 @@ def _reference(episodes, D):
         record = {}
 
         def reveal(s):
-            nonlocal Delta, M, H, static_sum, totals
+            nonlocal Delta, M, H, static_sum, delay_price, totals
             q, props, eta, awake = record.pop(s)
             h = {key: props[key][0] @ loss[s] for key in props}
             mixed = sum(q[key] * h[key] for key in q)
-            weighted = [key for key in q if q[key] > 0]
+            ideal_q = _mixture(awake, eta)  # every loss before s is revealed by now
+            ideal = sum(ideal_q[key] * h[key] for key in ideal_q)
+            weighted = [key for key in ideal_q if ideal_q[key] > 0]
             low = min(h[key] for key in weighted)
-            mix = low if eta == np.inf else low - np.log(sum(q[key] * np.exp(-eta * (h[key] - low))
+            mix = low if eta == np.inf else low - np.log(sum(ideal_q[key] * np.exp(-eta * (h[key] - low))
                                                               for key in weighted)) / eta
-            Delta += max(mixed - mix, 0.0)
+            Delta += max(ideal - mix, 0.0)
             M, H, static_sum = M + mix, H + mixed, static_sum + h[0]
+            delay_price += mixed - ideal
             totals = totals + loss[s]
+            awake_keys = {_key(inst) for inst in awake}
             for inst in instances:
-                key = inst["J"] if inst["J"] == 0 else (inst["J"], inst["index"])
+                key = _key(inst)
                 if key in props:
                     p, eta_J, L_seen = props[key]
                     learner = inst["learner"]
@@ -76,9 +97,9 @@ def _reference(episodes, D):
                     learner.Delta += max(gap, 0.0)
                     learner.L = learner.L + loss[s]
                     inst["mixed"] += mixed
-                    if key in awake:
-                        inst["versus"] += mixed - h[key]
-                    inst["Lambda"] += h[key] if key in awake else mix
+                    if key in awake_keys:
+                        inst["versus"] += ideal - h[key]
+                    inst["Lambda"] += h[key] if key in awake_keys else mix
                 else:
                     inst["Lambda"] += mix
 
@@ -92,36 +113,25 @@ def _reference(episodes, D):
                     old = [inst for inst in instances if inst["J"] == level + 1 and inst["index"] == index - 2]
                     for inst in old:  # the previous-but-one instance: every step revealed
                         closed.append((inst["mixed"] - inst["learner"].L.min(),
-                                       inst["versus"] - Delta * (1 + np.log(2 * ah.LEVELS * inst["index"]
-                                                                          * (inst["index"] + 1)))))
+                                       inst["versus"] - Delta * (1 + np.log(1 / _prior(inst)))))
                     born = {"J": level + 1, "index": index, "born": g, "learner": _AdaHedge(C), "Lambda": M,
                             "mixed": 0.0, "versus": 0.0}
                     instances.append(born)
                     current[level] = born
             existing = [static] + list(current.values())
-            props = {}
-            for inst in existing:
-                key = 0 if inst["J"] == 0 else (inst["J"], inst["index"])
-                props[key] = inst["learner"].weights()
+            props = {_key(inst): inst["learner"].weights() for inst in existing}
             # awake once its first loss is revealed (hedge's learner from the start)
             awake = [inst for inst in existing if inst["J"] == 0 or g >= inst["born"] + D]
-            prior = {(0 if inst["J"] == 0 else (inst["J"], inst["index"])):
-                     (0.5 if inst["J"] == 0 else 1 / (2 * ah.LEVELS * inst["index"] * (inst["index"] + 1)))
-                     for inst in awake}
-            lam = {(0 if inst["J"] == 0 else (inst["J"], inst["index"])): inst["Lambda"] for inst in awake}
             eta = np.inf if Delta == 0.0 else 1.0 / Delta
-            low = min(lam.values())
-            w = {key: prior[key] * (float(lam[key] == low) if eta == np.inf else np.exp(-eta * (lam[key] - low)))
-                 for key in lam}
-            total = sum(w.values())
-            q = {key: w[key] / total for key in w}
-            record[t] = (q, props, eta, set(q))
+            q = _mixture(awake, eta)
+            record[t] = (q, props, eta, awake)
             out.append(sum(q[key] * props[key][0] for key in q))
             g += 1
         for s in range(max(T - D, 0), T):
             reveal(s)
     return np.array(out), {"hedge_mixed": H, "hedge_best_loss": totals.min(), "adaptive_static": static_sum,
-                           "hedge_gaps": Delta, "closed": closed, "instances": instances}
+                           "hedge_gaps": Delta, "hedge_delay_price": delay_price, "closed": closed,
+                           "instances": instances}
 
 
 def _compiled(episodes, D, stepwise):
@@ -160,7 +170,7 @@ def test_the_compiled_rule_equals_a_plain_reference_and_its_stepwise_form(D, len
     for stepwise in (False, True):
         weights, columns = _compiled(episodes, D, stepwise)
         np.testing.assert_allclose(weights, reference, rtol=1e-10, atol=1e-12)
-        for key in ("hedge_mixed", "hedge_best_loss", "adaptive_static", "hedge_gaps"):
+        for key in ("hedge_mixed", "hedge_best_loss", "adaptive_static", "hedge_gaps", "hedge_delay_price"):
             assert columns[key] == pytest.approx(row[key], rel=1e-10, abs=1e-12)
     assert np.allclose(weights.sum(axis=1), 1.0)
     # the largest interval regret: over the closed instances and those still open at the end
@@ -170,27 +180,28 @@ def test_the_compiled_rule_equals_a_plain_reference_and_its_stepwise_form(D, len
 
 
 @pytest.mark.parametrize("kind", ["iid", "switching", "adversarial"])
-def test_without_delay_the_bound_holds_on_every_interval_of_the_cover_and_against_hedge(kind):
+@pytest.mark.parametrize("D", [1, 7])
+def test_the_bound_holds_on_every_instance_of_the_cover_and_against_hedge_with_and_without_delay(kind, D):
     rng = np.random.default_rng(7)
     T, C = 3000, 5
     if kind == "iid":
         losses = rng.exponential(size=(T, C)) * rng.uniform(0.5, 1.5, size=C)
     elif kind == "switching":
         losses = _switching(rng, T, C, 6)
-    else:  # the heaviest candidate of the rule's own learner gets loss 1
+    else:  # the heaviest candidate of the rule's own weights gets loss 1
         losses = np.zeros((T, C))
         learner = ah.Learner(1, C)
-        learner.start(1)
+        learner.start(D)
         for t in range(T):
-            if t >= 1:
-                learner.reveal(t - 1, losses[None, t - 1])
+            if t >= D:
+                learner.reveal(t - D, losses[None, t - D])
             losses[t, np.argmax(learner.decide(t)[0])] = 1.0
-        learner.reveal(T - 1, losses[None, T - 1])
-    weights, row = _compiled([losses], 1, stepwise=False)
+    weights, row = _compiled([losses], D, stepwise=False)
     assert row["hedge_mixed"] == pytest.approx((weights * losses).sum(), rel=1e-12)
     assert row["hedge_mixed"] <= row["adaptive_bound"] + 1e-9 * row["hedge_mixed"]
     assert row["adaptive_excess"] <= 1e-9 * max(1.0, row["hedge_mixed"])
     assert row["hedge_gaps"] <= row["hedge_worst_case"]
+    assert (row["hedge_delay_price"] == 0.0) == (D == 1)
 
 
 def test_it_follows_the_best_sequence_of_candidates_where_hedge_pays_each_switch():
