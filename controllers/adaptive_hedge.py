@@ -95,6 +95,21 @@ def _log_prior(J, index):
 
 
 @njit(cache=True, error_model="numpy")
+def _psi(eta, X):
+    """``-ln(sum_J exp(-eta X_J)) / eta`` over the finite X (the least at eta = inf)."""
+    low = np.inf
+    for J in range(X.shape[0]):
+        low = min(low, X[J])
+    if eta == np.inf or not np.isfinite(low):
+        return low
+    total = 0.0
+    for J in range(X.shape[0]):
+        if np.isfinite(X[J]):
+            total += np.exp(-eta * (X[J] - low))
+    return low - np.log(total) / eta
+
+
+@njit(cache=True, error_model="numpy")
 def _close(slots, L_prev, totals, J, C):
     """The interval regret and excess of learner J's finished previous instance, into ``totals``."""
     best = np.inf
@@ -204,15 +219,25 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
         if wanted[J] > 0.0:
             ideal += wanted[J] * h[J]
             least = min(least, h[J])
-    # the mix loss m~ of q~ (the least h at eta = inf); the learners of infinite h are left out
-    if eta[nJ] == np.inf or not np.isfinite(least):
-        mix = least
-    else:
+    # the mix loss m~ = -ln(sum_J q~_J exp(-eta h_J)) / eta, in logs (the awake learners' weights below q~'s
+    # precision still count): m~ = min c - ln(sum exp(-eta (c - min c))) / eta, c_J = h_J - ln(q~_J) / eta
+    # (at eta = inf, min over the awake of Lambda + h, minus the least Lambda); one learner awake gives h exactly
+    c = np.full(nJ, np.inf)
+    log_total = 0.0
+    if eta[nJ] < np.inf:
         acc = 0.0
         for J in range(nJ):
-            if wanted[J] > 0.0 and np.isfinite(h[J]):
-                acc += wanted[J] * np.exp(-eta[nJ] * (h[J] - least))
-        mix = least - np.log(acc) / eta[nJ]
+            if awake[J] > 0.0 and np.isfinite(lam[J]):
+                index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
+                acc += np.exp(-_log_prior(J, index) - eta[nJ] * (lam[J] - low))
+        log_total = np.log(acc)
+    for J in range(nJ):
+        if awake[J] > 0.0 and np.isfinite(lam[J]) and np.isfinite(h[J]):
+            index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
+            c[J] = h[J] + (lam[J] - low)
+            if eta[nJ] < np.inf:
+                c[J] += (_log_prior(J, index) + log_total) / eta[nJ]
+    mix = _psi(eta[nJ], c) if np.isfinite(least) else least
     if np.isfinite(ideal):
         totals[C + GAPS] += max(ideal - mix, 0.0)
     totals[C + MIX] += mix
@@ -249,6 +274,7 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
                 if awake[J] > 0.0:
                     slots[J, PREV_VERSUS] += ideal - h[J]
                 slots[J, PREV_LAMBDA] += own
+
 
 
 @njit(cache=True, error_model="numpy")

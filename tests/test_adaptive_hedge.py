@@ -79,10 +79,17 @@ def _reference(episodes, D):
             mixed = sum(q[key] * h[key] for key in q)
             ideal_q = _mixture(awake, eta)  # every loss before s is revealed by now
             ideal = sum(ideal_q[key] * h[key] for key in ideal_q)
-            weighted = [key for key in ideal_q if ideal_q[key] > 0]
-            low = min(h[key] for key in weighted)
-            mix = low if eta == np.inf else low - np.log(sum(ideal_q[key] * np.exp(-eta * (h[key] - low))
-                                                              for key in weighted)) / eta
+            # m~ = -ln(sum q~ exp(-eta h)) / eta, as min c - ln(sum exp(-eta (c - min c))) / eta with
+            # c = h + (Lambda - min Lambda) + (ln(1/pi) + ln Z) / eta (min over the awake of Lambda + h, less min Lambda, at inf)
+            lam = np.array([inst["Lambda"] for inst in awake])
+            hs = np.array([h[_key(inst)] for inst in awake])
+            prior = np.array([_prior(inst) for inst in awake])
+            c = hs + (lam - lam.min())
+            if eta < np.inf:
+                c = c + (np.log(1 / prior) + np.log(np.sum(prior * np.exp(-eta * (lam - lam.min()))))) / eta
+                mix = c.min() - np.log(np.sum(np.exp(-eta * (c - c.min())))) / eta
+            else:
+                mix = c.min()
             Delta += max(ideal - mix, 0.0)
             M, H, static_sum = M + mix, H + mixed, static_sum + h[0]
             delay_price += mixed - ideal
@@ -204,6 +211,17 @@ def test_the_bound_holds_on_every_instance_of_the_cover_and_against_hedge_with_a
     assert (row["hedge_delay_price"] == 0.0) == (D == 1)
 
 
+def test_the_bound_holds_on_many_short_runs_of_heavy_tailed_losses_over_episodes():
+    """Short runs where learners wake while the mixture is still at eta = inf, several episodes each."""
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        D, C = int(rng.integers(1, 13)), int(rng.integers(2, 12))
+        episodes = [rng.lognormal(sigma=2.0, size=(int(rng.integers(20, 200)), C)) for _ in range(int(rng.integers(1, 4)))]
+        _, row = _compiled(episodes, D, stepwise=False)
+        assert row["hedge_mixed"] <= row["adaptive_bound"] + 1e-9 * row["hedge_mixed"]
+        assert not row["adaptive_excess"] > 1e-9 * row["hedge_mixed"]  # NaN: no instance born
+
+
 def test_it_follows_the_best_sequence_of_candidates_where_hedge_pays_each_switch():
     rng = np.random.default_rng(3)
     T, C, D = 20_000, 3, 10
@@ -215,7 +233,7 @@ def test_it_follows_the_best_sequence_of_candidates_where_hedge_pays_each_switch
     # hedge (its own learner inside) is near the best single candidate, far from the best sequence
     assert row["adaptive_static"] > sequence + 0.15 * T
     assert row["adaptive_static"] < best + 0.05 * T
-    # the rule is within 6% of the best sequence with 4 switches (5.2% measured), hedge 106% above it
+    # the rule is within 6% of the best sequence with 4 switches (4.8% measured), hedge 106% above it
     assert row["hedge_mixed"] < 1.06 * sequence
     # scale-free: the same weights for losses in other units
     scaled, _ = _compiled([1e6 * losses], D, stepwise=False)
