@@ -344,6 +344,38 @@ def predict(s, system, k, seeds):
     return got
 
 
+def entry_alone(s):
+    """Whether the settings' predictor gives one entry of its axes without the others (:func:`predict_entry`)."""
+    made = predictor(s)
+    return not made.seeded and hasattr(made, "fields")
+
+
+def predict_entry(s, system, k, seeds, i):
+    """Entry ``i`` of :func:`predict`'s axes (flat, in the order of their product), batch [1, 1, len(seeds)].
+
+    A predictor that is not seeded and has ``fields`` (predictions/__init__.py: what its ``predict``
+    is made of) gives it from that entry's fields alone: the values :func:`predict` holds there,
+    without making every other entry's (a chunk per entry would make them all once each).
+    """
+    made, shape = predictor(s), (1, 1, len(seeds))
+    if k > 0 and entry_alone(s):
+        known = truth(s, system)
+        label, fields = list(made.fields(known, k).items())[i]
+        one = predictions.from_fields(known, k, fields, f"PREDICTIONS {s.get('PREDICTIONS')!r}, entry {label!r}")
+        return predictions.take(predictions.stack([one], len(seeds)), (0,), shape)
+    lengths = tuple(len(values) for values in made.axes.values())
+    return predictions.take(predict(s, system, k, seeds), _unravel(i, lengths), shape)
+
+
+def _unravel(i, lengths):
+    """The indices of flat entry ``i`` of axes of ``lengths`` (numpy's unravel_index, C order)."""
+    out = []
+    for length in reversed(lengths):
+        i, j = divmod(i, length)
+        out.append(j)
+    return tuple(reversed(out))
+
+
 def check_predictor(s, T, k, seeds="SEEDS"):
     """The settings' predictor made and tried on ``T`` steps at horizon ``k`` before any work: a ConfigError if not
     (the noise models, whose settings check_shared checks, are made only).

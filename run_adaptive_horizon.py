@@ -37,8 +37,11 @@ with a network, one row per controller and checkpoint, ``train_steps``, ``noise_
 ``noise_strength`` NaN, no seed or episode, and the ``median_horizon`` in force),
 trajectories.npz (per row, at TRACE_POINTS steps: ``time``, the ``horizon`` in force and the
 ``trust`` of every lookahead, NaN where the controller has none; with a network no trust),
-settings.json. One chunk per noise setting, strength and seed (per checkpoint); an interrupted
-run resumes. A controller of one's own is named by the import path of its class
+settings.json. One chunk per noise setting, strength and seed (per checkpoint, per entry of a
+predictor's axes); an interrupted run resumes. The chunks are independent tasks: ``--workers=2``
+computes them on a local Dask cluster of two processes, ``--scheduler=tcp://host:port`` on a
+running one, with the same files (harness/parallel.py); WORKERS = 0 takes one per core when a
+chunk is estimated to take PARALLEL_SECONDS or more (the building's year: ``make building-year``). A controller of one's own is named by the import path of its class
 (``--controllers=fixed,mymodule:MyController``, the interface in controllers/__init__.py); every
 controller says itself what it cannot run on, and the script refuses it in one line.
 """
@@ -49,15 +52,13 @@ import itertools
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 import controllers
 from controllers import adaptive_varying, own_varying, plant
 import experiment
-from harness import config, store, sweeps
+from harness import config, parallel, store, sweeps
 import ltv_system
 import mpc
-import predictions
 from predictions import noise_models
 # -----------------------------------------------------------------------------------------------
 PREDICTIONS = "noise"  # "noise": NOISE_MODEL's errors on the true data; "network": a trained network's predictions
@@ -81,8 +82,13 @@ VARIANT = "published"  # the paper's system (--system=ltv): "published", "paper-
 TERMINAL_COST = "dare"  # "dare" (what the time-invariant controllers assume) or, for the paper's system, "myopic"
 OUT_DIR = "data/adaptive_horizon"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
+WORKERS = 0  # processes computing the chunks: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per core when
+# a chunk is estimated to take PARALLEL_SECONDS or more, else 1); the files are the same bytes (see harness/parallel.py)
+SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the chunks, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
+PARALLEL_SECONDS = 10.0  # a chunk estimated to take this long is worth a worker process (WORKERS = 0; starting a
+# local cluster and its imports take a few seconds)
 _EPISODE_SEED_STEP = 1_000_003  # noise seed of episode e of seed S: S + step * e (a prime, far from the seeds)
 _NOISE_MODEL_ONLY = ("NOISE_TYPES", "NOISE_MODEL", "NOISE_STRENGTHS")  # read with PREDICTIONS "noise" only
 _NOISE_ONLY = _NOISE_MODEL_ONLY + ("SEEDS", "EPISODES")  # not read with a network
@@ -124,8 +130,21 @@ def check_budget(s):
 
 
 def estimate(s, width):
-    """``(peak bytes, seconds)`` of the run: one chunk per noise setting and strength (per checkpoint, per
-    entry of a predictor's axes).
+    """``(peak bytes, seconds)`` of the run: its chunks (:func:`chunk_costs`), WORKERS at a time, each worker
+    holding one and making what is made once per process (the published rules' window sensitivities)."""
+    chunks, nbytes, seconds, once, traces = chunk_costs(s, width)
+    workers = workers_for(s, chunks, seconds)
+    return (experiment.PROCESS_BYTES + nbytes) * workers + 2 * traces, -(-chunks // workers) * seconds + once
+
+
+def workers_for(s, chunks, seconds):
+    """The processes computing ``chunks`` chunks of ``seconds`` each here (a SCHEDULER's workers: not this machine's)."""
+    return 1 if s["SCHEDULER"] else parallel.local_workers(s, chunks, seconds >= PARALLEL_SECONDS)
+
+
+def chunk_costs(s, width):
+    """``(chunks, peak bytes of one, seconds of one, seconds once per process, bytes of every row's traces)``: one
+    chunk per noise setting and strength (per checkpoint, per entry of a predictor's axes).
 
     A time-invariant plant: the episodes of a seed are built one at a time, what each controller keeps
     of them grows with EPISODES. Time-varying: every horizon's MPC on all seeds at once, the own rules'
@@ -151,22 +170,26 @@ def estimate(s, width):
         seconds = sum(c for _, c in costs) + experiment.OPT_STEP_SECONDS * T
     else:
         seeds, (columns, layout) = len(s["SEEDS"]), width
-        # a predictor makes every entry of its axes at once (PredictorPredictions), each chunk then takes its own
-        made = seeds * (1 if s["PREDICTIONS"] == "noise" else len(entries(s)))
+        # a predictor makes every entry of its axes at once, each chunk then takes its own; one with fields makes
+        # only the chunk's (experiment.predict_entry), but every entry once before the chunks (check_predictor)
+        every = seeds * (1 if s["PREDICTIONS"] == "noise" else len(entries(s)))
+        made = seeds if s["PREDICTIONS"] == "noise" or experiment.entry_alone(system_settings(s)) else every
         costs = [mpc.run_estimate(seeds, made, T, k, columns, layout.size, system_settings(s)["BACKEND"])
                  for k in s["HORIZONS"]]
         rules = sum(own_varying.rules_bytes(name, seeds, T, K, layout.size) for name in names)
         published = [name for name in names if name in adaptive_varying.RULE_STEP_SECONDS]
         window = adaptive_varying.sensitivities_cost(T, K, layout.n, layout.m, layout.size) if published else (0, 0)
         entries_bytes = 0 if s["PREDICTIONS"] == "noise" else 2 * 8 * made * T * K * layout.size  # all and one
-        nbytes = max(b for b, _ in costs) + rules + window[0] + entries_bytes + experiment.SYSTEM_STEP_BYTES * T
+        checked = 0 if s["PREDICTIONS"] == "noise" else 2 * 8 * every * T * K * layout.size
+        nbytes = max(max(b for b, _ in costs) + rules + window[0] + entries_bytes,
+                     checked) + experiment.SYSTEM_STEP_BYTES * T
         seconds = s["EPISODES"] * (sum(c for _, c in costs) + 2 * costs[-1][1] * any(n in own_varying.RULE_SECONDS
                                                                                     for n in names)
                                    + own_varying.rules_seconds(names, seeds, T, K)
                                    + sum(adaptive_varying.RULE_STEP_SECONDS[n] for n in published) * seeds * T)
         seconds += experiment.OPT_STEP_SECONDS * T
         once = window[1]  # the sensitivities of the true data: the same for every chunk
-    return experiment.PROCESS_BYTES + nbytes + 2 * traces, chunks * seconds + once
+    return chunks, nbytes, seconds, once, traces
 
 
 def validate_network(s):
@@ -271,10 +294,7 @@ class PredictorPredictions:
 
     def __call__(self, system, k, seeds, episode):
         """``ltv_system.Predictions`` of horizon k, batch [1, 1, S] (the predictor's entry ``i``), for ``seeds``."""
-        axes = experiment.prediction_axes(self.s)
-        got = experiment.predict(self.s, system, k, tuple(noise_seed(seed, episode) for seed in seeds))
-        index = np.unravel_index(self.i, tuple(len(values) for values in axes.values()))
-        return predictions.take(got, tuple(int(i) for i in index), (1, 1, len(seeds)))
+        return experiment.predict_entry(self.s, system, k, tuple(noise_seed(seed, episode) for seed in seeds), self.i)
 
     def disturbances(self, system, K, seed, episode):
         """``what [T, K, n]``: the predicted disturbances of one seed's ``episode``, 0 past the episode's end."""
@@ -344,6 +364,20 @@ def chunk(s, *key):
     return table, arrays
 
 
+def compute(s, key):
+    """:func:`chunk` of ``key`` (a tuple) as a task of ``harness.parallel``: ``(table, arrays)``."""
+    return chunk(s, *key)
+
+
+def keep_predictions(s):
+    """Make the predictions of the longest horizon once in this process, after the sweep opened its folder, so that
+    what a predictor keeps there (the weather's fitted forecasts) is written before the workers read it."""
+    if s["PREDICTIONS"] not in ("noise", "network"):
+        sys_s = system_settings(s)
+        experiment.predict(sys_s, experiment.make_system(sys_s, s["EPISODE_LENGTH"]), max(s["HORIZONS"]),
+                           s["SEEDS"][:1])
+
+
 def tables(s):
     """The row grid of results.csv: one row per controller and episode (per checkpoint with a network)."""
     names = tuple(controllers.expand(s["CONTROLLERS"], s["HORIZONS"]))
@@ -369,11 +403,15 @@ def main(argv=None):
     else:
         chunks = {f"{noise_type}_eps_{eps!r}": (noise_type, eps) for noise_type in s["NOISE_TYPES"]
                   for eps in s["NOISE_STRENGTHS"]}
-    with sweeps.open_sweep(__file__, s, chunks, extra=experiment.prediction_kept(system_settings(s)),
-                           tables=tables(s), inputs=experiment.prediction_inputs(system_settings(s))) as sweep:
-        for key in tqdm(sweep.pending(), desc="chunks", unit="chunk"):
-            table, arrays = chunk(s, *chunks[key])
-            sweep.save(key, table, **arrays)
+    width = experiment.error_width(system_settings(s), s["SEEDS"]) if kind(s) == "windows" else None
+    _, _, seconds, _, _ = chunk_costs(s, width)
+    slow = seconds >= PARALLEL_SECONDS  # WORKERS = 0: a worker per core
+    with parallel.connect(s, experiment.plug_ins) as cluster, sweeps.open_sweep(
+            __file__, s, chunks, extra=experiment.prediction_kept(system_settings(s)), tables=tables(s),
+            inputs=experiment.prediction_inputs(system_settings(s))) as sweep:
+        if sweep.pending() and (s["SCHEDULER"] or parallel.local_workers(s, len(sweep.pending()), slow) > 1):
+            keep_predictions(s)
+        cluster.run(sweep, compute, chunks, desc="chunks", slow=slow, bar=True)
         table = sweep.finish()
     means = table.groupby("controller", sort=False)[["cost_vs_lqr", "regret"]].mean()  # over every chunk
     print(means.to_string(float_format=lambda v: f"{v:.6g}"))

@@ -155,8 +155,14 @@ def closed_loop(system, k, terminal_cost="myopic", opt=None):
     return Ad - Bd @ K
 
 
+_CONTRACTIONS = {}  # (digest of F, lags) -> (rho, C), in this process: the same closed loop in every chunk and check
+
+
 def contraction(F, lags=CONTRACTION_LAGS):
     """``(rho, C)`` with ``||F_{t+j-1} ... F_t||_2 <= C rho^j`` over the steps t and lags ``j < lags`` of the episode.
+
+    Made once per closed loop and process (the norms of T products per lag: half a second at T = 8400),
+    as every chunk of a system and each controller's check asks for the same one.
 
     ``rho`` is the decay rate ``lim_j max_t ||F_{t+j-1} ... F_t||^(1/j)``: for a constant closed loop
     its spectral radius (Gelfand's formula: ``plant.Plant.contraction``'s rho), else estimated at
@@ -164,6 +170,15 @@ def contraction(F, lags=CONTRACTION_LAGS):
     system may contract although single F_t do not (the paper's published variant: spectral radii
     up to 1.03, products decaying at 0.92 per step over 99 lags). Raises ValueError when rho >= 1.
     """
+    key = (hashlib.sha256(np.ascontiguousarray(F, dtype=float).tobytes()).hexdigest(), F.shape, int(lags))
+    if key not in _CONTRACTIONS:
+        if len(_CONTRACTIONS) >= 8:
+            _CONTRACTIONS.clear()
+        _CONTRACTIONS[key] = _contraction(F, lags)
+    return _CONTRACTIONS[key]
+
+
+def _contraction(F, lags):
     T, n = F.shape[0], F.shape[-1]
     product, norms = np.broadcast_to(np.eye(n), (T, n, n)), [1.0]
     for j in range(1, min(lags, T + 1)):

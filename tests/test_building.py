@@ -452,8 +452,10 @@ def test_the_online_controllers_estimate_bounds_what_a_chunk_allocates_and_the_y
     finally:
         tracemalloc.stop()
     assert peak < estimated - experiment.PROCESS_BYTES < 4 * peak
-    year = dict(s, EPISODE_LENGTH=8400, START_DAY=14, HORIZONS=(1, 2, 3, 4, 6, 8, 12, 16, 24, 36, 48))
+    year = dict(s, EPISODE_LENGTH=8400, START_DAY=14, HORIZONS=(1, 2, 3, 4, 6, 8, 12, 16, 24, 36, 48), WORKERS=1)
     assert online.estimate(year, width)[0] < 2 * 2**30  # T x k arrays, not T x T: a year of hours in 2 GiB
+    two = online.estimate(dict(year, WORKERS=2), width)  # each worker holds a chunk, and makes the sensitivities
+    assert two[0] > online.estimate(year, width)[0] and two[1] < online.estimate(year, width)[1]
 
 
 def test_the_year_table_is_each_cost_over_perfect_forecast_mpc_with_the_weeks_as_spread():
