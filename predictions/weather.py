@@ -38,6 +38,11 @@ By default they are the study's own (FORECAST_CACHE_DIR "OUT_DIR/forecasts"), wr
 run's sweep has opened the folder (its ``chunks/`` exists: a run refused before writes nothing),
 checksummed in its settings.json with its results and removed with them by ``--fresh=True``. A
 FORECAST_CACHE_DIR of one's own is a cache shared between studies, outside their fingerprints.
+FORECASTS_FROM names a finished study on the same weather whose own fitted forecasts are read first
+and never written (the studies of one week fit once, ``make building``): a file is used if its
+SHA-256 is the one that study's settings.json records and it passes the check above; the study's
+fingerprint holds that folder's. The predicted disturbances of every forecaster are mapped once per
+forecasts at the longest lookahead and kept for the process: every horizon cuts them.
 """
 
 import functools
@@ -194,6 +199,7 @@ FORECASTERS = {"perfect": perfect, "persistence": persistence, "seasonal-naive":
                "sarimax": _fitted(_sarimax_day), "clearsky": clearsky}  # name -> F(weather, T, k, history)
 
 _MADE = {}  # cache key -> forecasts [T, K, 2], in this process
+_BORROWED = set()  # the keys of forecasts read from another study (FORECASTS_FROM), in this process
 FIT_SECONDS = {}  # forecaster -> seconds spent making its forecasts in this process (not read from a cache)
 
 
@@ -204,14 +210,31 @@ def _code():
             "statsmodels": statsmodels.__version__, "pvlib": pvlib.__version__, "version": VERSION}
 
 
-def forecasts(name, weather, T, k, history, cache_dir=None, write=True):
-    """The weather forecasts ``[T, k, 2]`` of forecaster ``name``, kept per process and, if fitted, in ``cache_dir``
-    (written there only if ``write``; forecasts made while it was False are written by a later call)."""
+def cache_key(name, weather, T, k, history):
+    """The key of forecaster ``name``'s forecasts ``[T, k, 2]`` of the episode (module docstring): a SHA-256."""
     identity = {"forecaster": name, "record": hashlib.sha256(np.ascontiguousarray(weather.record)).hexdigest(),
                 "start": int(weather.start), "T": int(T), "k": int(k), "history": int(history), **_code()}
-    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
-    path = Path(cache_dir) / f"{name}-{key[:16]}.npz" if cache_dir and name in FITTED else None
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
+
+
+def file_name(name, key):
+    """The cache file of forecaster ``name``'s forecasts of ``key``."""
+    return f"{name}-{key[:16]}.npz"
+
+
+def forecasts(name, weather, T, k, history, cache_dir=None, write=True, sources=()):
+    """The weather forecasts ``[T, k, 2]`` of forecaster ``name``, kept per process and, if fitted, in ``cache_dir``
+    (written there only if ``write``; forecasts made while it was False are written by a later call).
+
+    ``sources``: :class:`Source` folders of other studies, read first (never written) for fitted forecasts.
+    """
+    key = cache_key(name, weather, T, k, history)
+    path = Path(cache_dir) / file_name(name, key) if cache_dir and name in FITTED else None
+    source = next((one for one in sources if one.holds(name, key)), None) if name in FITTED else None
     made = _MADE.get(key)
+    if source is not None and (key in _BORROWED or made is None and (made := source.read(name, key)) is not None):
+        _BORROWED.add(key)
+        path = None  # another study's forecasts: read there, not copied here
     if made is None and path is not None and path.exists():
         made = _read(path, key)
         if made is None:
@@ -255,6 +278,49 @@ def _write(path, key, made):
         tmp.unlink(missing_ok=True)
 
 
+class Source:
+    """A finished study's own fitted forecasts (FORECASTS_FROM), read and never written.
+
+    A file counts if its SHA-256 is the one the study's settings.json records for it and it holds
+    its key and array intact (:func:`_read`); else it is not used, and says so.
+    """
+
+    def __init__(self, folder):
+        record = Path(folder) / "settings.json"
+        try:
+            ran = json.loads(record.read_text())
+            cache, files = ran["settings"]["FORECAST_CACHE_DIR"], ran["results"]["files"]
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise ValueError(f"FORECASTS_FROM: {folder} is not a finished study with forecasts ({type(error).__name__}: "
+                             f"{error}); make it first, or give --forecasts_from= to fit here") from None
+        if not (isinstance(cache, str) and cache.startswith(STUDY)):
+            raise ValueError(f"FORECASTS_FROM: {folder} keeps no fitted forecasts of its own (its FORECAST_CACHE_DIR "
+                             f"is {cache!r}); give a study run with FORECAST_CACHE_DIR {STUDY}..., or "
+                             "--forecasts_from= to fit here")
+        self.folder, self.cache, self.files = Path(folder), cache[len(STUDY):].strip("/"), files
+
+    def _relative(self, name, key):
+        return f"{self.cache}/{file_name(name, key)}" if self.cache else file_name(name, key)
+
+    def holds(self, name, key):
+        """Whether the study's settings.json records forecasts of ``name`` and ``key``."""
+        return self._relative(name, key) in self.files
+
+    def read(self, name, key):
+        """The forecasts of ``name`` and ``key`` that the study holds, or None if they fail the check (said on stderr)."""
+        relative = self._relative(name, key)
+        path = self.folder / relative
+        try:
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError:
+            digest = None
+        made = _read(path, key) if digest == self.files[relative] else None
+        if made is None:
+            print(f"{path} fails its check (not the file {self.folder}/settings.json records, another key, or "
+                  f"damaged): fitting {name} here", file=sys.stderr)
+        return made
+
+
 def errors(weather, forecast):
     """RMSE and mean error (bias) per lookahead of ``forecast [T, k, 2]`` made from ``weather.start``: ``[k, 2]``."""
     T, k = forecast.shape[:2]
@@ -272,6 +338,8 @@ class WeatherPredictor:
         "MAX_LOOKAHEAD": 100,  # hours ahead every forecast is made for: the longest horizon
         "FORECAST_CACHE_DIR": "OUT_DIR/forecasts",  # where the fitted forecasts are kept: OUT_DIR/...: in the
         # study's own folder, checked with its results; any other folder: a cache shared between studies
+        "FORECASTS_FROM": "",  # a finished study's folder on the same weather whose own fitted forecasts are read
+        # first, never written (module docstring; its fingerprint is part of this study's); "": none
     }
     seeded = False
 
@@ -292,6 +360,10 @@ class WeatherPredictor:
         else:
             self.cache_dir = str(Path(s["OUT_DIR"]) / folder[len(STUDY):]) if s.get("OUT_DIR") else None
         self.axes = {"forecaster": tuple(self.names)}
+        folder = s.get("FORECASTS_FROM", "")
+        self.sources = (Source(folder),) if folder else ()
+        self.inputs = ("FORECASTS_FROM",) if folder else ()  # its fingerprint is part of the study's
+        self._mapped = {}  # (forecasts' key, disturbance map) -> predicted w [T, lookahead, n], in this process
 
     @staticmethod
     def kept(s):
@@ -320,7 +392,7 @@ class WeatherPredictor:
         self.check(weather, T, k)
         lookahead = min(self.lookahead, T)  # made once at the longest lookahead, cut to each horizon
         write = self.writable()
-        return {name: forecasts(name, weather, T, lookahead, self.history, self.cache_dir, write)[:, :k]
+        return {name: forecasts(name, weather, T, lookahead, self.history, self.cache_dir, write, self.sources)[:, :k]
                 for name in self.names}
 
     def fields(self, truth, k):
@@ -328,14 +400,22 @@ class WeatherPredictor:
 
         They are mapped at the longest lookahead and cut to k (numpy's vector loops round an array's
         tail apart from its body, so a map per horizon would differ in the last bits between horizons,
-        and from a file written at another lookahead: run_export_predictions.py).
+        and from a file written at another lookahead: run_export_predictions.py), once per forecasts.
         """
         weather, T = truth.weather, truth.system.T
         self.check(weather, T, k)
         lookahead = min(self.lookahead, T)
         made = self.weather_forecasts(weather, T, lookahead)
         hours = weather.start + _steps(0, T, lookahead, T)  # the hour each forecast is for (the last step's past T)
-        return {name: {"w": weather.disturbance(y, hours)[:, :k]} for name, y in made.items()}
+        out = {}
+        for name, y in made.items():
+            key = (cache_key(name, weather, T, lookahead, self.history), weather.disturbance)
+            if key not in self._mapped:
+                if len(self._mapped) >= 4 * len(self.names):
+                    self._mapped.clear()
+                self._mapped[key] = weather.disturbance(y, hours)
+            out[name] = {"w": self._mapped[key][:, :k]}
+        return out
 
     def forecast_errors(self, truth, k):
         """The forecasters' own error table: RMSE and bias (mean error) of each weather variable per lookahead
