@@ -134,20 +134,22 @@ adaptive: $(PAPER_ADAPTIVE:%=%/settings.json)
 
 # A week of each season (the day of the year it starts) through the grid script with every weather
 # forecaster, the forecasts of the same week as predictions files with the forecasters' own errors,
-# every online controller of a time-varying system on the same forecasts, and their figures. Each study fits its
-# own forecasts and keeps them in its folder (forecasts/, checked with its results).
+# every online controller of a time-varying system on the same forecasts, and their figures. The grid study of a
+# week fits its forecasts and keeps them in its folder (forecasts/, checked with its results); the week's other two
+# studies read them there (--forecasts_from, read-only, each file checked against that folder's checksums), so each
+# week is fitted once.
 BUILDING_DAYS := winter:14 spring:105 summer:196 autumn:288
 start_day = $(word 2,$(subst :, ,$(filter $(1):%,$(BUILDING_DAYS))))
 BUILDING_HORIZONS := 1,2,3,4,6,8,12,16,24,36,48
 data/building_%/settings.json: run_ltv_with_param_noise.py $(LIBRARY)
 	$(PYTHON) $< --system=building --predictions=weather --start_day=$(call start_day,$*) --seeds=200 \
 		--horizons=$(BUILDING_HORIZONS) --out_dir=$(@D) $(FRESH)
-data/forecasts_%/settings.json: run_export_predictions.py $(LIBRARY)
-	$(PYTHON) $< --start_day=$(call start_day,$*) --lookahead=48 --out_dir=$(@D)
-data/online_building_%/settings.json: run_adaptive_horizon.py $(LIBRARY)
+data/forecasts_%/settings.json: run_export_predictions.py $(LIBRARY) data/building_%/settings.json
+	$(PYTHON) $< --start_day=$(call start_day,$*) --lookahead=48 --forecasts_from=data/building_$* --out_dir=$(@D)
+data/online_building_%/settings.json: run_adaptive_horizon.py $(LIBRARY) data/building_%/settings.json
 	$(PYTHON) $< --system=building --predictions=weather --terminal_cost=myopic --start_day=$(call start_day,$*) \
 		--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda,hedge \
-		--horizons=$(BUILDING_HORIZONS) --episode_length=168 --out_dir=$(@D) $(FRESH)
+		--horizons=$(BUILDING_HORIZONS) --episode_length=168 --forecasts_from=data/building_$* --out_dir=$(@D) $(FRESH)
 SEASONS := winter spring summer autumn
 figures/.plot_building: plot_building.py $(LIBRARY) $(SEASONS:%=data/building_%/settings.json) \
 		$(SEASONS:%=data/forecasts_%/settings.json) $(SEASONS:%=data/online_building_%/settings.json)
@@ -155,12 +157,13 @@ figures/.plot_building: plot_building.py $(LIBRARY) $(SEASONS:%=data/building_%/
 	$(STAMP)
 building: figures/.plot_building
 
-# Every online controller on the year (8,400 hours from day 14, every forecaster), then the figures and
-# figures/building_year.csv: the year's costs relative to MPC with perfect forecasts, the season weeks' spread.
+# Every online controller on the year (8,400 hours from day 14, every forecaster, a Dask worker per core: WORKERS = 0),
+# its costs week by week, then the figures and figures/building_year.csv: the year's costs relative to MPC with
+# perfect forecasts, the spread of the same ratio over the year's 50 weeks.
 data/online_building_year/settings.json: run_adaptive_horizon.py $(LIBRARY)
 	$(PYTHON) $< --system=building --predictions=weather --terminal_cost=myopic --start_day=14 \
 		--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda,hedge \
-		--horizons=$(BUILDING_HORIZONS) --episode_length=8400 --out_dir=$(@D) $(FRESH)
+		--horizons=$(BUILDING_HORIZONS) --episode_length=8400 --cost_period=168 --out_dir=$(@D) $(FRESH)
 building-year: data/online_building_year/settings.json figures/.plot_building
 	$(PYTHON) plot_building.py
 

@@ -286,6 +286,21 @@ def trajectory_cost(system, x, u):
     return stage + effort + terminal
 
 
+def period_costs(system, x, u, period):
+    """True cost of every period of ``period`` steps of trajectories ``x [..., T+1, n]``, ``u [..., T, m]``:
+    ``[..., ceil(T / period)]``, the last period (shorter if ``period`` does not divide T) with the terminal term.
+
+    The stage costs of :func:`trajectory_cost` summed per period: the periods add up to its cost to round-off.
+    """
+    T = system.T
+    e = x - system.xbar
+    stage = (np.einsum("...ti,tij,...tj->...t", e[..., :-1, :], system.Q[:-1], e[..., :-1, :])
+             + np.einsum("...ti,tij,...tj->...t", u, system.R, u))  # [..., T]
+    out = np.add.reduceat(stage, np.arange(0, T, period), axis=-1)
+    out[..., -1] += np.einsum("...i,ij,...j->...", e[..., -1, :], system.Q[-1], e[..., -1, :])
+    return out
+
+
 def step_data(system):
     """True data of steps ``0..T-1`` as flat vectors of ``system.layout``, ``[T, size]``."""
     return system.layout.flatten({"Q": system.Q[:-1], "R": system.R, "xbar": system.xbar[:-1], "A": system.A,

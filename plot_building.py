@@ -21,10 +21,12 @@ From the grid script's runs of ``--system=building --predictions=weather``, one 
 
 It prints, per season and forecaster, the best horizon k* (the least regret over the horizons run)
 and the cost there relative to the perfect forecast's at its own k*. With the online controllers'
-run of the year (YEAR_DIR, ``make building-year``) it writes ``building_year.csv`` into FIGURE_DIR
-and prints it: per controller and forecaster, the year's cost relative to MPC with perfect forecasts
-(REFERENCE on the forecaster "perfect" of the same run), and the same ratio in each of the season
-weeks of ONLINE_DIRS with their least and largest: the spread. A missing folder is skipped.
+run of the year (YEAR_DIR, ``make building-year``, its costs per week: ``--cost_period=168``) it
+writes ``building_year.csv`` into FIGURE_DIR and prints it: per controller and forecaster, the
+year's cost relative to MPC with perfect forecasts (REFERENCE on the forecaster "perfect" of the
+same run), and the spread of the same ratio over the year's own weeks (each week's cost over
+REFERENCE's on perfect forecasts in that week): their least, quartiles and largest. A missing
+folder is skipped.
 
     python plot_building.py
     python plot_building.py --building_dirs=/tmp/b --forecast_dirs=/tmp/f --week_dir=/tmp/b --figure_dir=/tmp/fig
@@ -112,10 +114,12 @@ def main(argv=None):
                                        ("controller", "forecaster", "seed", "episode", "cost", "diverged"),
                                        store.makefile_command("run_adaptive_horizon.py", s["YEAR_DIR"], "building-year"))
     if year is not None:
-        costs = year_table(year, online, s["REFERENCE"])
+        made_year = store.makefile_command("run_adaptive_horizon.py", s["YEAR_DIR"], "building-year")
+        weekly = store.read_arrays(s["YEAR_DIR"], ("period_cost",), len(year), made_year)["period_cost"]
+        costs = year_table(year, weekly, s["REFERENCE"])
         store.write_table(costs, Path(s["FIGURE_DIR"]) / "building_year.csv")
-        print(f"the year's cost relative to {s['REFERENCE']} on perfect forecasts, and in the season weeks "
-              f"(-> {s['FIGURE_DIR']}/building_year.csv)")
+        print(f"the year's cost relative to {s['REFERENCE']} on perfect forecasts, and its spread over the year's "
+              f"{weekly.shape[1]} weeks (-> {s['FIGURE_DIR']}/building_year.csv)")
         print(costs.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     if week is not None:
         plot_week(week, s)
@@ -190,21 +194,22 @@ def relative_costs(table, reference):
     return cost / cost.loc[(reference, "perfect")]
 
 
-def year_table(year, weeks, reference):
-    """Per controller and forecaster: the year's relative cost, each week's, and the weeks' least and largest."""
+def year_table(year, weekly, reference):
+    """Per controller and forecaster: the year's cost over ``reference``'s on perfect forecasts, and the spread of
+    that ratio over the year's weeks (``weekly [rows, weeks]``: each row's cost per week, the rows of ``year``):
+    their least, quartiles (q25, median, q75) and largest. Seeds are averaged first, week by week."""
     ratios = relative_costs(year, reference)
     if ratios is None:
         print(f"the year's run has no {reference} on perfect forecasts: no relative costs (--reference=...)")
         return pd.DataFrame()
+    weeks = pd.DataFrame(weekly, index=pd.MultiIndex.from_frame(year[["controller", "forecaster"]]))
+    weeks = weeks.groupby(level=["controller", "forecaster"], sort=False).mean()
+    weeks = weeks / weeks.loc[(reference, "perfect")]  # [rows, weeks]: each week's ratio
     out = ratios.rename("year").reset_index()
-    seasons = []
-    for season, table in weeks.items():
-        weekly = relative_costs(table, reference)
-        if weekly is not None:
-            out[season] = weekly.reindex(pd.MultiIndex.from_frame(out[["controller", "forecaster"]])).to_numpy()
-            seasons.append(season)
-    if seasons:
-        out["weeks_min"], out["weeks_max"] = out[seasons].min(axis=1), out[seasons].max(axis=1)
+    spread = weeks.reindex(pd.MultiIndex.from_frame(out[["controller", "forecaster"]])).to_numpy()
+    for name, q in (("weeks_min", 0.0), ("weeks_q25", 0.25), ("weeks_median", 0.5), ("weeks_q75", 0.75),
+                    ("weeks_max", 1.0)):
+        out[name] = np.quantile(spread, q, axis=1)
     return out
 
 

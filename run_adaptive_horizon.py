@@ -36,8 +36,8 @@ episode: cost, cost relative to the LQR law of the same episode, OPT's cost and 
 with a network, one row per controller and checkpoint, ``train_steps``, ``noise_type`` "network",
 ``noise_strength`` NaN, no seed or episode, and the ``median_horizon`` in force),
 trajectories.npz (per row, at TRACE_POINTS steps: ``time``, the ``horizon`` in force and the
-``trust`` of every lookahead, NaN where the controller has none; with a network no trust),
-settings.json. One chunk per noise setting, strength and seed (per checkpoint, per entry of a
+``trust`` of every lookahead, NaN where the controller has none; with a network no trust; with
+COST_PERIOD, ``period_cost``: the true cost of every period of that many steps), settings.json. One chunk per noise setting, strength and seed (per checkpoint, per entry of a
 predictor's axes); an interrupted run resumes. The chunks are independent tasks: ``--workers=2``
 computes them on a local Dask cluster of two processes, ``--scheduler=tcp://host:port`` on a
 running one, with the same files (harness/parallel.py); WORKERS = 0 takes one per core when a
@@ -80,6 +80,9 @@ SEEDS = (0,)  # noise seeds; episode e of seed S draws its errors with noise see
 SYSTEM_SEED = 0  # seed of the disturbance w (the same in every episode)
 VARIANT = "published"  # the paper's system (--system=ltv): "published", "paper-text" or "bounded"; see ltv_system
 TERMINAL_COST = "dare"  # "dare" (what the time-invariant controllers assume) or, for the paper's system, "myopic"
+COST_PERIOD = 0  # steps: on a time-varying system, the true cost of every period of this many steps of each row
+# (trajectories.npz period_cost [rows, periods], the last with the terminal term; the building's year: 168, its
+# weeks); 0: none
 OUT_DIR = "data/adaptive_horizon"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the chunks: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per core when
@@ -117,6 +120,10 @@ def validate(s):
         raise config.ConfigError(str(error)) from None
     if reason is not None:
         raise config.ConfigError(reason)
+    config.check_numbers("COST_PERIOD", s["COST_PERIOD"], 0, s["EPISODE_LENGTH"], integer=True)
+    if s["COST_PERIOD"] and kind(s) != "windows":
+        raise config.ConfigError(f"COST_PERIOD: the costs per period are written on a time-varying system's MPC "
+                                 f"windows (this run plays kind {kind(s)!r}); leave it at 0")
     check_budget(s)
     if s["PREDICTIONS"] not in ("noise", "network"):  # tried on the first chunk once the sizes are known to fit
         experiment.check_predictor(system_settings(s), s["EPISODE_LENGTH"], max(s["HORIZONS"]), "SEEDS")

@@ -126,8 +126,10 @@ class BestFixed(ByKind):
         if self.context.kind == "windows":
             totals = np.array([sum(fixed[k]["cost"][0, 0] for fixed in runs) for k in horizons])  # [horizons, seeds]
             best = [horizons[i] for i in np.argmin(np.where(np.isfinite(totals), totals, np.inf), axis=0)]
+            metrics = ("cost", "opt_cost", "regret", "diverged") + (("period_cost",) if "period_cost" in runs[0][horizons[0]]
+                                                                    else ())
             return [windows.Outcome({metric: np.array([fixed[k][metric][0, 0, i] for i, k in enumerate(best)])[None, None]
-                                     for metric in ("cost", "opt_cost", "regret", "diverged")},
+                                     for metric in metrics},
                                     np.array(best, float)[:, None]) for fixed in runs]
         costs = np.array([[cost for _, cost in fixed] for _, fixed in runs])  # [episodes, horizons]
         best = int(np.argmin(costs.sum(axis=0)))
@@ -301,8 +303,7 @@ class Averaged(ByKind):
             K, kff = mpc.window_gains(predictions, episode.system.variant, self.context.settings["TERMINAL_COST"],
                                       episode.opt)
             law = (K[0, 0], kff[0, 0])
-        return windows.Outcome(mpc.evaluate(episode.system, episode.opt,
-                                            self.context.run_online(episode.system, predictions)), self.K, law=law)
+        return windows.Outcome(episode.evaluate(self.context.run_online(episode.system, predictions)), self.K, law=law)
 
 
 class Corrected(Averaged):

@@ -10,7 +10,9 @@ An episode here is one episode of every noise seed of SEEDS at once, the batch `
 
 The predictions of the longest horizon, the window quantities of the published rules
 (``adaptive_varying.sensitivities``) and their per-seed episodes are computed when first asked
-for. Every controller's :class:`Outcome` holds the ``mpc.evaluate`` metrics of the batch.
+for. Every controller's :class:`Outcome` holds the ``mpc.evaluate`` metrics of the batch
+(:meth:`Episode.evaluate`) and, when the settings' COST_PERIOD is a number of steps, the true cost
+of every period of that many steps (``period_cost``), written per row into the traces.
 """
 
 from dataclasses import dataclass
@@ -20,6 +22,7 @@ import numpy as np
 
 from controllers import adaptive_varying
 from controllers.plant import trace_times
+import ltv_system
 import mpc
 
 
@@ -51,7 +54,7 @@ class Episode:
                     rollout = self.rollout(predictions, *mpc.rollout_gains(system, K_k, kff_k))
             else:
                 rollout = context.run_online(system, predictions)
-            self.fixed[k] = mpc.evaluate(system, opt, rollout)
+            self.fixed[k] = self.evaluate(rollout)
 
     @property
     def T(self):
@@ -66,11 +69,21 @@ class Episode:
         """``mpc.Rollout`` of the closed loops ``x, u`` run on ``predictions`` (the terminal cost their last solve predicts)."""
         return mpc.Rollout(x=x, u=u, terminal_published=mpc.published_terminal(self.system, predictions, x, u))
 
+    def evaluate(self, rollout):
+        """``mpc.evaluate`` metrics of ``rollout`` (batch [1, 1, S]) and, with COST_PERIOD, ``period_cost``
+        ``[1, 1, S, periods]`` (``ltv_system.period_costs``)."""
+        metrics = mpc.evaluate(self.system, self.opt, rollout)
+        period = self.bench.period
+        if period:
+            with np.errstate(over="ignore", invalid="ignore"):
+                metrics["period_cost"] = ltv_system.period_costs(self.system, rollout.x, rollout.u, period)
+        return metrics
+
     def played(self, x, u):
-        """``mpc.evaluate`` metrics of the closed loops ``x [S, T+1, n]``, ``u [S, T, m]`` on the longest predictions."""
+        """:meth:`evaluate` of the closed loops ``x [S, T+1, n]``, ``u [S, T, m]`` on the longest predictions."""
         with np.errstate(over="ignore", invalid="ignore"):
             rollout = self.rollout(self.longest, x[None, None], u[None, None])
-        return mpc.evaluate(self.system, self.opt, rollout)
+        return self.evaluate(rollout)
 
     @cached_property
     def published(self):
@@ -95,6 +108,7 @@ class Bench:
         self.system, self.opt = context.system, context.opt
         self.plays_gains = any(getattr(cls, "PLAYS_GAINS", False) for cls in classes.values())
         self.keeps_laws = any(getattr(cls, "READS_LAWS", False) for cls in classes.values())
+        self.period = context.settings.get("COST_PERIOD", 0)  # steps per period_cost (0: none)
 
     @cached_property
     def window(self):
@@ -124,4 +138,8 @@ class Bench:
                              "diverged": bool(metrics["diverged"][0, 0, i]), **(outcome.extra[i] if outcome.extra else {})})
                 traces.append({"time": times,
                                "horizon": np.broadcast_to(np.asarray(horizon[i][times], float), times.shape).copy()})
+                if self.period:  # NaN for a controller of one's own that evaluated its episode itself
+                    periods = -(-self.system.T // self.period)
+                    traces[-1]["period_cost"] = (metrics["period_cost"][0, 0, i] if "period_cost" in metrics
+                                                 else np.full(periods, np.nan))
         return rows, traces

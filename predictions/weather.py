@@ -232,8 +232,11 @@ def forecasts(name, weather, T, k, history, cache_dir=None, write=True, sources=
     path = Path(cache_dir) / file_name(name, key) if cache_dir and name in FITTED else None
     source = next((one for one in sources if one.holds(name, key)), None) if name in FITTED else None
     made = _MADE.get(key)
-    if source is not None and (key in _BORROWED or made is None and (made := source.read(name, key)) is not None):
-        _BORROWED.add(key)
+    if source is not None and made is None:
+        made = source.read(name, key)
+        if made is not None:
+            _BORROWED.add(key)
+    if key in _BORROWED:
         path = None  # another study's forecasts: read there, not copied here
     if made is None and path is not None and path.exists():
         made = _read(path, key)

@@ -260,6 +260,50 @@ def test_a_forecast_file_of_another_key_or_damaged_is_refitted_and_a_stale_one_i
     assert len(calls) == 5 and len(list(tmp_path.glob("sarimax-*.npz"))) == 3
 
 
+def test_the_studies_of_a_week_fit_once_reading_the_first_ones_forecasts(tmp_path, monkeypatch, capsys):
+    """FORECASTS_FROM: the grid study fits and keeps its forecasts; the online run and the export read them there,
+    writing nothing of theirs, with the bytes of fitting their own; a damaged file there is said and fitted here."""
+    import run_adaptive_horizon
+    import run_export_predictions
+
+    calls = []
+
+    def counted(weather, T, k, history):  # a fitted forecaster that costs nothing, counting its fits
+        calls.append(weather.start)
+        return pw.persistence(weather, T, k, history) + 0.5
+
+    monkeypatch.setattr(pw, "_MADE", {})
+    monkeypatch.setattr(pw, "_BORROWED", set())
+    monkeypatch.setitem(pw.FORECASTERS, "sarimax", counted)
+    common = ["--system=building", "--predictions=weather", "--forecasters=perfect,sarimax", f"--start_day={START_DAY}"]
+    grid = tmp_path / "grid"
+    run_ltv_with_param_noise.main([*common, "--seeds=200", "--horizons=1,24", f"--out_dir={grid}"])
+    (kept,) = (grid / "forecasts").glob("sarimax-*.npz")
+    assert len(calls) == 1
+
+    def online(name, *more):
+        pw._MADE.clear(), pw._BORROWED.clear()  # as in a process of its own
+        run_adaptive_horizon.main([*common, "--terminal_cost=myopic", "--controllers=fixed,corrected", "--horizons=1,24",
+                                   *more, f"--out_dir={tmp_path / name}"])
+        return (tmp_path / name / "results.csv").read_bytes()
+
+    own = online("own")
+    assert len(calls) == 2 and (tmp_path / "own/forecasts").is_dir()
+    assert online("shared", f"--forecasts_from={grid}") == own and len(calls) == 2
+    assert not (tmp_path / "shared/forecasts").exists()
+    recorded = json.loads((tmp_path / "shared/settings.json").read_text())
+    assert recorded["settings"]["FORECASTS_FROM"] == str(grid) and "FORECASTS_FROM" in recorded["inputs"]
+    pw._MADE.clear()
+    run_export_predictions.main([*common[2:], "--lookahead=24", f"--forecasts_from={grid}",
+                                 f"--out_dir={tmp_path}/export"])
+    assert len(calls) == 2 and not (tmp_path / "export/forecasts").exists()
+    kept.write_bytes(kept.read_bytes()[:-40])  # damaged after its study recorded it
+    capsys.readouterr()
+    assert online("damaged", f"--forecasts_from={grid}") == own and len(calls) == 3
+    assert f"{kept} fails its check" in capsys.readouterr().err
+    assert len(list((tmp_path / "damaged/forecasts").glob("sarimax-*.npz"))) == 1  # fitted here, kept here
+
+
 def _refused(capsys, argv):
     with pytest.raises(SystemExit) as exit_:
         run_ltv_with_param_noise.main(argv)
@@ -279,6 +323,8 @@ def _refused(capsys, argv):
     (["--forecasters=persistence,tomorrow"], "FORECASTERS: 'tomorrow' is not a forecaster; choose distinct ones of "
                                              "perfect, persistence"),
     (["--u_max=2"], "BACKEND: the riccati backend solves the unbounded building only (U_MAX = inf)"),
+    (["--forecasts_from=/nonexistent/week"], "FORECASTS_FROM: /nonexistent/week is not a finished study with "
+                                             "forecasts"),
 ])
 def test_bad_input_is_refused_in_one_line_before_any_work(tmp_path, capsys, argv, match):
     out = tmp_path / "out"
@@ -458,18 +504,20 @@ def test_the_online_controllers_estimate_bounds_what_a_chunk_allocates_and_the_y
     assert two[0] > online.estimate(year, width)[0] and two[1] < online.estimate(year, width)[1]
 
 
-def test_the_year_table_is_each_cost_over_perfect_forecast_mpc_with_the_weeks_as_spread():
+def test_the_year_table_is_each_cost_over_perfect_forecast_mpc_with_the_years_weeks_as_spread():
     import plot_building
 
-    def run(costs):
-        return pd.DataFrame([{"controller": c, "forecaster": f, "seed": 200, "episode": 0, "cost": v, "regret": v,
-                              "diverged": False} for (c, f), v in costs.items()])
-
-    year = run({("fixed-48", "perfect"): 10.0, ("fixed-48", "sarimax"): 15.0, ("baps", "sarimax"): 20.0})
-    weeks = {"winter": run({("fixed-48", "perfect"): 2.0, ("fixed-48", "sarimax"): 5.0, ("baps", "sarimax"): 3.0}),
-             "summer": run({("fixed-48", "perfect"): 1.0, ("fixed-48", "sarimax"): 1.5, ("baps", "sarimax"): 4.0})}
-    table = plot_building.year_table(year, weeks, "fixed-48").set_index(["controller", "forecaster"])
-    assert table.loc[("fixed-48", "perfect")].tolist() == [1.0, 1.0, 1.0, 1.0, 1.0]
-    assert table.loc[("fixed-48", "sarimax")].tolist() == [1.5, 2.5, 1.5, 1.5, 2.5]
-    assert table.loc[("baps", "sarimax")].tolist() == [2.0, 1.5, 4.0, 1.5, 4.0]
-    assert plot_building.year_table(year, weeks, "fixed-24").empty
+    rows = [("fixed-48", "perfect"), ("fixed-48", "sarimax"), ("baps", "sarimax")]
+    year = pd.DataFrame([{"controller": c, "forecaster": f, "seed": 200, "episode": 0, "cost": cost, "regret": cost,
+                          "diverged": False} for (c, f), cost in zip(rows, (10.0, 15.0, 20.0))])
+    weekly = np.array([[2.0, 1.0, 4.0, 3.0],  # the rows' costs in each of four weeks, adding up to the year's
+                       [5.0, 1.5, 4.0, 4.5],
+                       [3.0, 4.0, 4.0, 9.0]])
+    table = plot_building.year_table(year, weekly, "fixed-48").set_index(["controller", "forecaster"])
+    ratios = weekly / weekly[0]  # each week over fixed-48 on perfect forecasts in that week
+    assert table.loc[("fixed-48", "perfect")].tolist() == [1.0] * 6
+    for i, row in enumerate(rows):
+        expected = [year["cost"][i] / 10.0, *np.quantile(ratios[i], [0.0, 0.25, 0.5, 0.75, 1.0])]
+        np.testing.assert_allclose(table.loc[row].to_numpy(float), expected, rtol=1e-15)
+    assert table.loc[("baps", "sarimax"), "weeks_max"] == 4.0  # its worst week, the second: 4.0 against 1.0
+    assert plot_building.year_table(year, weekly, "fixed-24").empty
