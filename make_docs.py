@@ -12,9 +12,9 @@
     python make_docs.py
     python make_docs.py --figure_dir=/tmp/fig --docs_dir=/tmp/docs
 
-Reads PARAM_NOISE_DIR/results.csv, NN_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv) and the
+Reads PARAM_NOISE_DIR/results.csv, NN_DIR/results.csv, BEST_HORIZON_DIR/k_star.csv (and results.csv), the
 results.csv of ADAPTIVE_DIRS, PAPER_SYSTEM_DIRS, PUBLISHED_DIRS, NETWORK_ADAPTIVE_DIR and SUITE_DIRS (the
-last four if present); writes
+last four if present) and BUILDING_YEAR_CSV (if present); writes
 DOCS_DIR/figures/<name>.png.
 """
 
@@ -51,6 +51,11 @@ PUBLISHED_DIRS = ("data/adaptive_horizon_ltv_published", "data/adaptive_horizon_
 NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with the network's predictions; checked
 # when present
 SUITE_DIRS = tuple(f"data/suite_{name}" for name in suite.INSTANCES)  # `make suite`; checked when all are present
+BUILDING_YEAR_CSV = "figures/building_year.csv"  # plot_building.py's table of `make building-year`; checked when present
+BUILDING_YEAR_CONTROLLERS = ("best-fixed", "self-tuning-lambda", "corrected", "baps", "gaps-final", "averaged", "gaps",
+                             "fixed-1", "fixed-48", "hedge")  # the rows of the building's year table
+BUILDING_YEAR_FORECASTERS = ("sarimax", "holt-winters", "persistence", "clearsky", "climatology", "seasonal-naive",
+                             "perfect")  # its columns
 # -----------------------------------------------------------------------------------------------
 
 # The figures of FIGURES that `make figures` does not draw, and the target that does: after `make figures` alone
@@ -206,6 +211,23 @@ def suite_tables(ratios, lengths):
     return first, second
 
 
+def building_year_table(table, controllers, forecasters):
+    """The rows of the building's year table (docs/results.md), its header first: per controller and forecaster the
+    year's cost over perfect-forecast MPC's and, in brackets, the quartiles of that ratio over the year's weeks
+    (plot_building.year_table's columns year, weeks_q25, weeks_q75)."""
+    at = table.set_index(["controller", "forecaster"])
+    rows = ["| controller | " + " | ".join(forecasters) + " |"]
+    for name in controllers:
+        missing = [forecaster for forecaster in forecasters if (name, forecaster) not in at.index]
+        if missing:
+            raise config.ConfigError(f"BUILDING_YEAR_CONTROLLERS: {name!r} on {', '.join(missing)} is not in "
+                                     f"{BUILDING_YEAR_CSV}; give controllers and forecasters of the year's run")
+        cells = [f"{row['year']:.2f} ({row['weeks_q25']:.2f}-{row['weeks_q75']:.2f})"
+                 for row in (at.loc[(name, forecaster)] for forecaster in forecasters)]
+        rows.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return rows
+
+
 def copy_figures(s):
     """Copy FIGURES into DOCS_DIR/figures; skip those of LONGER_TARGETS not drawn, stop at any other missing."""
     target = Path(s["DOCS_DIR"]) / "figures"
@@ -282,6 +304,17 @@ def main(argv=None):
     else:
         print(f"skipping the suite's tables: {', '.join(str(p) for p in folders if not p.is_file())} missing "
               "(`make suite` makes them)")
+    path = Path(s["BUILDING_YEAR_CSV"])
+    if path.is_file():
+        try:  # a figure's table: no settings.json beside it
+            year = store.parse_table(path, ("controller", "forecaster", "year", "weeks_q25", "weeks_q75"))
+        except store.DataError as error:
+            print(f"error: {error}: remake it with `make building-year`", file=sys.stderr)
+            raise SystemExit(2) from None
+        tables.append(("results.md", "the building's year", building_year_table(
+            year, s["BUILDING_YEAR_CONTROLLERS"], s["BUILDING_YEAR_FORECASTERS"])))
+    else:
+        print(f"skipping the building's year table: {path} does not exist (`make building-year` makes it)")
     copy_figures(s)
     stale = 0
     for page, name, lines in tables:

@@ -289,9 +289,9 @@ def test_the_studies_of_a_week_fit_once_reading_the_first_ones_forecasts(tmp_pat
 
     own = online("own")
     assert len(calls) == 2 and (tmp_path / "own/forecasts").is_dir()
-    assert online("shared", f"--forecasts_from={grid}") == own and len(calls) == 2
-    assert not (tmp_path / "shared/forecasts").exists()
-    recorded = json.loads((tmp_path / "shared/settings.json").read_text())
+    assert online("borrowed", f"--forecasts_from={grid}") == own and len(calls) == 2
+    assert not (tmp_path / "borrowed/forecasts").exists()
+    recorded = json.loads((tmp_path / "borrowed/settings.json").read_text())
     assert recorded["settings"]["FORECASTS_FROM"] == str(grid) and "FORECASTS_FROM" in recorded["inputs"]
     pw._MADE.clear()
     run_export_predictions.main([*common[2:], "--lookahead=24", f"--forecasts_from={grid}",

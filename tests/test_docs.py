@@ -91,6 +91,46 @@ def test_the_tables_that_make_docs_reprints_are_those_of_the_docs():
     assert make_docs.network_experiment_table(experiment_rows, (10, 50000), (10, 50)) == [
         "| 10 | 732 | 1.02e7 (diverged) | 0.580 |", "| 50,000 | 37.0 | 0.0761 | 0.0106 |"]
     assert make_docs._three_digits(3078.2) == "3,080" and make_docs._three_digits(29244.7) == "29,200"
+    year = pd.DataFrame({"controller": ["fixed-48", "fixed-48", "hedge", "hedge"],
+                         "forecaster": ["sarimax", "perfect"] * 2, "year": [1.7366, 1.0, 1.7412, 1.00004],
+                         "weeks_min": 1.0, "weeks_q25": [1.2851, 1.0, 1.2823, 0.9996], "weeks_median": 1.5,
+                         "weeks_q75": [2.3801, 1.0, 2.3814, 1.0049], "weeks_max": 4.0})
+    assert make_docs.building_year_table(year, ("hedge", "fixed-48"), ("sarimax", "perfect")) == [
+        "| controller | sarimax | perfect |", "| `hedge` | 1.74 (1.28-2.38) | 1.00 (1.00-1.00) |",
+        "| `fixed-48` | 1.74 (1.29-2.38) | 1.00 (1.00-1.00) |"]
+    with pytest.raises(config.ConfigError, match="BUILDING_YEAR_CONTROLLERS: 'baps' on sarimax, perfect is not in"):
+        make_docs.building_year_table(year, ("baps",), ("sarimax", "perfect"))
+
+
+def test_make_docs_checks_the_building_year_table_against_its_csv_when_present(tmp_path, monkeypatch, capsys):
+    """The year's table of docs/results.md is checked against figures/building_year.csv, and skipped without it."""
+    import pandas as pd
+
+    import make_docs
+
+    # the tables of `make figures` and the figures are other tests': none here
+    monkeypatch.setattr(make_docs, "copy_figures", lambda s: None)
+    monkeypatch.setattr(make_docs.store, "read_table", lambda *a, **k: pd.DataFrame({"opt_cost": [1.0]}))
+    for name in ("published_table", "network_experiment_table", "best_horizon_table", "adaptive_table"):
+        monkeypatch.setattr(make_docs, name, lambda *a, **k: [])
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "results.md").write_text("| controller | sarimax |\n| `hedge` | 1.74 (1.28-2.38) |\n")
+    common = [f"--docs_dir={docs}", f"--paper_system_dirs={tmp_path}/none", f"--published_dirs={tmp_path}/none",
+              f"--network_adaptive_dir={tmp_path}/none", f"--suite_dirs={tmp_path}/none",
+              "--building_year_controllers=hedge", "--building_year_forecasters=sarimax"]
+    make_docs.main([*common, f"--building_year_csv={tmp_path}/missing.csv"])
+    assert "skipping the building's year table" in capsys.readouterr().out
+    path = tmp_path / "building_year.csv"
+    pd.DataFrame({"controller": ["hedge"], "forecaster": ["sarimax"], "year": [1.7412], "weeks_q25": [1.2823],
+                  "weeks_q75": [2.3814]}).to_csv(path, index=False)
+    make_docs.main([*common, f"--building_year_csv={path}"])
+    assert "table of the building's year: as the data say" in capsys.readouterr().out
+    pd.DataFrame({"controller": ["hedge"], "forecaster": ["sarimax"], "year": [1.80], "weeks_q25": [1.2823],
+                  "weeks_q75": [2.3814]}).to_csv(path, index=False)
+    with pytest.raises(SystemExit) as stale:
+        make_docs.main([*common, f"--building_year_csv={path}"])
+    assert stale.value.code == 1 and "| `hedge` | 1.80 (1.28-2.38) |" in capsys.readouterr().out
 
 
 def _drawn(figure_dir, names):
