@@ -113,7 +113,10 @@ def main(argv=None):
     year = store.read_table_if_present(Path(s["YEAR_DIR"]) / "results.csv",
                                        ("controller", "forecaster", "seed", "episode", "cost", "diverged"),
                                        store.makefile_command("run_adaptive_horizon.py", s["YEAR_DIR"], "building-year"))
-    if year is not None:
+    if year is not None and not weekly_costs(s["YEAR_DIR"]):
+        print(f"skipping building_year.csv: {s['YEAR_DIR']} holds no costs per week (run before --cost_period; "
+              "`make building-year` remakes it)")
+    elif year is not None:
         made_year = store.makefile_command("run_adaptive_horizon.py", s["YEAR_DIR"], "building-year")
         weekly = store.read_arrays(s["YEAR_DIR"], ("period_cost",), len(year), made_year)["period_cost"]
         costs = year_table(year, weekly, s["REFERENCE"])
@@ -129,6 +132,12 @@ def main(argv=None):
                                if not path.is_file())
         print(f"skipping building_week: {missing} does not exist (run `python {producer(script, missing.parent)}` "
               "to make it)")
+
+
+def weekly_costs(folder):
+    """Whether the run of ``folder`` wrote the costs of its periods (run_adaptive_horizon.py's COST_PERIOD)."""
+    record = store.read_settings(folder).get("settings", {})
+    return bool(record.get("COST_PERIOD"))
 
 
 def best_horizons(runs):
