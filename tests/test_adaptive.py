@@ -480,6 +480,8 @@ def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     (("--noise_types=full", "--noise_model=iid"), "NOISE_TYPES: 'full' is not one of"),
     (("--horizons=0",), "HORIZONS: the largest horizon must be >= 1"),
     (("--episodes=0",), "EPISODES"),
+    (("--cost_period=100",), "COST_PERIOD: the costs per period are written on a time-varying system's MPC windows"),
+    (("--cost_period=-1",), "COST_PERIOD"),
 ])
 @pytest.mark.script
 def test_bad_settings_are_refused_in_one_line(tmp_path, args, message):

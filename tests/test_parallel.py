@@ -67,6 +67,18 @@ def reference(tmp_path_factory):
 
 
 @pytest.mark.script
+def test_the_online_controllers_on_two_workers_write_the_bytes_of_one(tmp_path):
+    """run_adaptive_horizon.py's chunks (one per forecaster here) on a local cluster: the files of one process."""
+    week = ["run_adaptive_horizon.py", "--system=building", "--predictions=weather", "--forecasters=perfect,persistence",
+            "--terminal_cost=myopic", "--start_day=20", "--horizons=1,6", "--controllers=fixed,best-fixed,corrected,baps",
+            "--cost_period=24"]
+    run(week, "--workers=1", f"--out_dir={tmp_path}/one")
+    result = run(week, "--workers=2", f"--out_dir={tmp_path}/two")
+    assert "chunks on 2 workers" in result.stderr
+    assert same_files(tmp_path / "one", tmp_path / "two")
+
+
+@pytest.mark.script
 def test_two_workers_write_the_bytes_of_one(reference, tmp_path):
     result = run(GRID, "--workers=2", f"--out_dir={tmp_path}/grid")
     assert "dpp solves on 2 workers" in result.stderr and "chunks 6/6" in result.stderr  # the bar over chunks
