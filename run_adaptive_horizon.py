@@ -37,13 +37,15 @@ with a network, one row per controller and checkpoint, ``train_steps``, ``noise_
 ``noise_strength`` NaN, no seed or episode, and the ``median_horizon`` in force),
 trajectories.npz (per row, at TRACE_POINTS steps: ``time``, the ``horizon`` in force and the
 ``trust`` of every lookahead, NaN where the controller has none; with a network no trust; with
-COST_PERIOD, ``period_cost``: the true cost of every period of that many steps), settings.json. One chunk per noise setting, strength and seed (per checkpoint, per entry of a
-predictor's axes); an interrupted run resumes. The chunks are independent tasks: ``--workers=2``
-computes them on a local Dask cluster of two processes, ``--scheduler=tcp://host:port`` on a
-running one, with the same files (harness/parallel.py); WORKERS = 0 takes one per core when a
-chunk is estimated to take PARALLEL_SECONDS or more (the building's year: ``make building-year``). A controller of one's own is named by the import path of its class
-(``--controllers=fixed,mymodule:MyController``, the interface in controllers/__init__.py); every
-controller says itself what it cannot run on, and the script refuses it in one line.
+COST_PERIOD, ``period_cost``: the true cost of every period of that many steps), settings.json.
+One chunk per noise setting, strength and seed (per checkpoint, per entry of a predictor's axes);
+an interrupted run resumes. The chunks are independent tasks: ``--workers=2`` computes them on a
+local Dask cluster of two processes, ``--scheduler=tcp://host:port`` on a running one, with the
+same files (harness/parallel.py); WORKERS = 0 takes one per core when a chunk is estimated to take
+10 s or more (the building's year: ``make building-year``). A controller of one's own is named by
+the import path of its class (``--controllers=fixed,mymodule:MyController``, the interface in
+controllers/__init__.py); every controller says itself what it cannot run on, and the script
+refuses it in one line.
 """
 
 from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
@@ -86,11 +88,11 @@ COST_PERIOD = 0  # steps: on a time-varying system, the true cost of every perio
 OUT_DIR = "data/adaptive_horizon"  # output folder
 FRESH = False  # True: replace results of other settings in OUT_DIR instead of refusing
 WORKERS = 0  # processes computing the chunks: 1 (this one), N > 1 (a local Dask cluster), 0 (auto: one per core when
-# a chunk is estimated to take PARALLEL_SECONDS or more, else 1); the files are the same bytes (see harness/parallel.py)
+# a chunk is estimated to take 10 s or more, else 1); the files are the same bytes (see harness/parallel.py)
 SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the chunks, tcp://host:port ("": none)
 # -----------------------------------------------------------------------------------------------
 
-PARALLEL_SECONDS = 10.0  # a chunk estimated to take this long is worth a worker process (WORKERS = 0; starting a
+_PARALLEL_SECONDS = 10.0  # a chunk estimated to take this long is worth a worker process (WORKERS = 0; starting a
 # local cluster and its imports take a few seconds)
 _EPISODE_SEED_STEP = 1_000_003  # noise seed of episode e of seed S: S + step * e (a prime, far from the seeds)
 _NOISE_MODEL_ONLY = ("NOISE_TYPES", "NOISE_MODEL", "NOISE_STRENGTHS")  # read with PREDICTIONS "noise" only
@@ -146,7 +148,7 @@ def estimate(s, width):
 
 def workers_for(s, chunks, seconds):
     """The processes computing ``chunks`` chunks of ``seconds`` each here (a SCHEDULER's workers: not this machine's)."""
-    return 1 if s["SCHEDULER"] else parallel.local_workers(s, chunks, seconds >= PARALLEL_SECONDS)
+    return 1 if s["SCHEDULER"] else parallel.local_workers(s, chunks, seconds >= _PARALLEL_SECONDS)
 
 
 def chunk_costs(s, width):
@@ -412,7 +414,7 @@ def main(argv=None):
                   for eps in s["NOISE_STRENGTHS"]}
     width = experiment.error_width(system_settings(s), s["SEEDS"]) if kind(s) == "windows" else None
     _, _, seconds, _, _ = chunk_costs(s, width)
-    slow = seconds >= PARALLEL_SECONDS  # WORKERS = 0: a worker per core
+    slow = seconds >= _PARALLEL_SECONDS  # WORKERS = 0: a worker per core
     with parallel.connect(s, experiment.plug_ins) as cluster, sweeps.open_sweep(
             __file__, s, chunks, extra=experiment.prediction_kept(system_settings(s)), tables=tables(s),
             inputs=experiment.prediction_inputs(system_settings(s))) as sweep:
