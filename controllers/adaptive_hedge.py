@@ -12,7 +12,7 @@ from one episode to the next). Level ``k >= k0`` restarts a learner at every mul
 so its instances are the intervals ``[j 2^k, (j + 1) 2^k)``, j >= 1; ``k0`` is the least k with
 ``2^k >= 2 D`` (a shorter interval would end before it learned anything), and there are
 ``LEVELS`` levels. One more learner, started at g = 0 and never restarted, is hedge itself.
-Every learner is AdaHedge over the C candidates (``hedge._decide``), its losses those of its own
+Every learner is AdaHedge over the C candidates (``hedge.decide_weights``), its losses those of its own
 interval. An instance is *awake* from its birth + D on, once the first loss of its interval is
 revealed (until then it knows nothing, and its weights would be uniform); hedge's learner is
 awake from the start.
@@ -156,7 +156,7 @@ def _decide(k0, D, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake, pla
         awake[J] = 1.0 if born[J] >= 0.0 and (J == 0 or g >= born[J] + D) else 0.0
         if born[J] >= 0.0:
             L_seen[J] = L[J]
-            eta[J] = hedge._decide(L_seen[J], slots[J, DELTA], logC, p[J])
+            eta[J] = hedge.decide_weights(L_seen[J], slots[J, DELTA], logC, p[J])
             if awake[J] > 0.0 and np.isfinite(slots[J, LAMBDA]):
                 low = min(low, slots[J, LAMBDA])
     gaps = totals[C + GAPS]
@@ -195,7 +195,7 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
     mixed, low = 0.0, np.inf
     for J in range(nJ):
         if born[J] >= 0.0:
-            h[J] = hedge._mixed(p[J], loss)
+            h[J] = hedge.mixed_loss(p[J], loss)
         if q[J] > 0.0:
             mixed += q[J] * h[J]
         if awake[J] > 0.0:
@@ -256,7 +256,7 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
         if born[J] >= 0.0 and born[J] == slots[J, BORN]:  # a step of the current instance: learnt, awake or not
             for i in range(C):
                 after[i] = L_seen[J, i] + loss[i]
-            gap = h[J] - (hedge._phi(eta[J], after) - hedge._phi(eta[J], L_seen[J]))
+            gap = h[J] - (hedge.phi(eta[J], after) - hedge.phi(eta[J], L_seen[J]))
             if np.isfinite(h[J]):
                 slots[J, DELTA] += max(gap, 0.0)
             for i in range(C):

@@ -102,7 +102,7 @@ def delay(F, tolerance=TOLERANCE):
 
 
 @njit(cache=True, error_model="numpy")
-def _phi(eta, Lam):
+def phi(eta, Lam):
     """``Phi(eta, Lambda) = -ln(mean_i exp(-eta Lambda_i)) / eta``: ``min Lambda`` at eta = inf, the mean at 0."""
     low = np.inf
     for i in range(Lam.shape[0]):
@@ -118,7 +118,7 @@ def _phi(eta, Lam):
 
 
 @njit(cache=True, error_model="numpy")
-def _decide(Lam, Delta, logC, p):
+def decide_weights(Lam, Delta, logC, p):
     """The weights ``p ~ exp(-eta Lambda)`` into ``p [C]``, uniform on the minimisers while Delta = 0; returns eta."""
     C = Lam.shape[0]
     low = np.inf
@@ -140,7 +140,7 @@ def _decide(Lam, Delta, logC, p):
 
 
 @njit(cache=True, error_model="numpy")
-def _mixed(p, loss):
+def mixed_loss(p, loss):
     """``p . l`` over the candidates of positive weight."""
     h = 0.0
     for i in range(p.shape[0]):
@@ -194,12 +194,12 @@ def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
                         q += e[a] * S[a, b] * e[b]
                 loss[i] = q + prices[i] if np.isfinite(q) else np.inf
             r = s % ring
-            h = _mixed(P[r], loss)
-            before = _phi(eta[r], Lam[r])
+            h = mixed_loss(P[r], loss)
+            before = phi(eta[r], Lam[r])
             for i in range(C):
                 Lam[r, i] += loss[i]  # now Lambda_s + l_s, for delta and E
                 L[i] += loss[i]
-            gap = max(h - (_phi(eta[r], Lam[r]) - before), 0.0) if np.isfinite(h) else 0.0
+            gap = max(h - (phi(eta[r], Lam[r]) - before), 0.0) if np.isfinite(h) else 0.0
             low, high = np.inf, -np.inf
             for i in range(C):
                 if np.isfinite(loss[i]):
@@ -210,9 +210,9 @@ def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
             if s + 1 == T:  # E's last term: against the end state, every loss revealed
                 for i in range(C):
                     end_Lam[i] = L[i]
-                state[C + 2] += _phi(eta[r], Lam[r]) - _phi(np.inf if state[C] == 0.0 else logC / state[C], end_Lam)
+                state[C + 2] += phi(eta[r], Lam[r]) - phi(np.inf if state[C] == 0.0 else logC / state[C], end_Lam)
             elif s + 1 < t:  # E's term of step s: the decision of step s + 1 is made
-                state[C + 2] += _phi(eta[r], Lam[r]) - _phi(eta[(s + 1) % ring], Lam[(s + 1) % ring])
+                state[C + 2] += phi(eta[r], Lam[r]) - phi(eta[(s + 1) % ring], Lam[(s + 1) % ring])
             else:  # (D = 1) after the decision of step t = s + 1
                 deferred = s
             v[s % D] = 0.0
@@ -223,9 +223,9 @@ def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
         r = t % ring
         for i in range(C):
             Lam[r, i] = L[i]
-        eta[r] = _decide(Lam[r], state[C], logC, P[r])
+        eta[r] = decide_weights(Lam[r], state[C], logC, P[r])
         if deferred >= 0:
-            state[C + 2] += _phi(eta[deferred % ring], Lam[deferred % ring]) - _phi(eta[r], Lam[r])
+            state[C + 2] += phi(eta[deferred % ring], Lam[deferred % ring]) - phi(eta[r], Lam[r])
             deferred = -1
         for a in range(m):
             acc = 0.0
@@ -260,7 +260,7 @@ class Learner:
         Lam, Delta = self.state[:, :C].copy(), self.state[:, C]
         p, eta = np.empty_like(Lam), np.empty(Lam.shape[0])
         for s in range(Lam.shape[0]):
-            eta[s] = _decide(Lam[s], Delta[s], self.logC, p[s])
+            eta[s] = decide_weights(Lam[s], Delta[s], self.logC, p[s])
         self.decisions[t] = (p, eta, Lam)
         if self.deferred is not None:
             self.state[:, C + 2] += self._phis(*self.deferred) - self._phis(eta, Lam)
@@ -269,7 +269,7 @@ class Learner:
 
     @staticmethod
     def _phis(eta, Lam):
-        return np.array([_phi(eta[b], Lam[b]) for b in range(Lam.shape[0])])
+        return np.array([phi(eta[b], Lam[b]) for b in range(Lam.shape[0])])
 
     def reveal(self, s, loss, last=False):
         """Step s's losses ``[S, C]`` (non-finite: +inf); ``last``: the episode's last step (E against the end state)."""
@@ -278,8 +278,8 @@ class Learner:
         p, eta, Lam = self.decisions[s]
         after = Lam + loss
         for b in range(loss.shape[0]):
-            h = _mixed(p[b], loss[b])
-            gap = max(h - (_phi(eta[b], after[b]) - _phi(eta[b], Lam[b])), 0.0) if np.isfinite(h) else 0.0
+            h = mixed_loss(p[b], loss[b])
+            gap = max(h - (phi(eta[b], after[b]) - phi(eta[b], Lam[b])), 0.0) if np.isfinite(h) else 0.0
             state[b, :C] += loss[b]
             state[b, C] += gap
             state[b, C + 1] += h
