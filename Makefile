@@ -162,7 +162,7 @@ building: figures/.plot_building
 # perfect forecasts, the spread of the same ratio over the year's 50 weeks.
 data/online_building_year/settings.json: run_adaptive_horizon.py $(LIBRARY)
 	$(PYTHON) $< --system=building --predictions=weather --terminal_cost=myopic --start_day=14 \
-		--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda,hedge \
+		--controllers=fixed,best-fixed,averaged,corrected,baps,gaps,gaps-final,self-tuning-lambda,hedge,adaptive-hedge \
 		--horizons=$(BUILDING_HORIZONS) --episode_length=8400 --cost_period=168 --out_dir=$(@D) $(FRESH)
 building-year: data/online_building_year/settings.json figures/.plot_building
 	$(PYTHON) plot_building.py

@@ -53,7 +53,7 @@ NETWORK_ADAPTIVE_DIR = "data/adaptive_horizon_network"  # `make adaptive` with t
 SUITE_DIRS = tuple(f"data/suite_{name}" for name in suite.INSTANCES)  # `make suite`; checked when all are present
 BUILDING_YEAR_CSV = "figures/building_year.csv"  # plot_building.py's table of `make building-year`; checked when present
 BUILDING_YEAR_CONTROLLERS = ("best-fixed", "self-tuning-lambda", "corrected", "baps", "gaps-final", "averaged", "gaps",
-                             "fixed-1", "fixed-48", "hedge")  # the rows of the building's year table
+                             "fixed-1", "fixed-48", "hedge", "adaptive-hedge")  # the rows of the building's year table
 BUILDING_YEAR_FORECASTERS = ("sarimax", "holt-winters", "persistence", "clearsky", "climatology", "seasonal-naive",
                              "perfect")  # its columns
 # -----------------------------------------------------------------------------------------------
