@@ -53,7 +53,7 @@ def read(s):
 
 
 def plot(ratios, s):
-    fig, axes = plt.subplots(1, 2, figsize=(16, 0.45 * ratios["instance"].nunique() + 2.5), constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(20, 0.45 * ratios["instance"].nunique() + 2.5), constrained_layout=True)
     for ax, (value, how, title) in zip(axes, (("cost_ratio", "mean", "cost / the best single candidate's"),
                                               ("regret_ratio", "median", "regret / the best single candidate's"))):
         table = suite.per_instance(ratios, value, how)
