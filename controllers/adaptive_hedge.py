@@ -192,6 +192,7 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
     nJ, C = L.shape
     h = np.full(nJ, np.inf)
     lam = np.full(nJ, np.inf)  # the sums of the instances awake at s, every step before s in them
+    log_prior = np.zeros(nJ)  # ln(1/pi) of those instances
     mixed, low = 0.0, np.inf
     for J in range(nJ):
         if born[J] >= 0.0:
@@ -199,15 +200,16 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
         if q[J] > 0.0:
             mixed += q[J] * h[J]
         if awake[J] > 0.0:
-            lam[J] = slots[J, LAMBDA] if born[J] == slots[J, BORN] else slots[J, PREV_LAMBDA]
+            current = born[J] == slots[J, BORN]
+            lam[J] = slots[J, LAMBDA] if current else slots[J, PREV_LAMBDA]
+            log_prior[J] = _log_prior(J, slots[J, INDEX] if current else slots[J, PREV_INDEX])
             low = min(low, lam[J])
     # q~ at the decision's eta: as _decide, on the sums with every step before s
     wanted = np.zeros(nJ)
     total = 0.0
     for J in range(nJ):
         if awake[J] > 0.0 and np.isfinite(lam[J]):
-            index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
-            prior = np.exp(-_log_prior(J, index))
+            prior = np.exp(-log_prior[J])
             if eta[nJ] == np.inf:
                 wanted[J] = prior if lam[J] == low else 0.0
             else:
@@ -228,15 +230,13 @@ def _reveal(loss, slots, L, L_prev, totals, q, p, eta, L_seen, born, awake):
         acc = 0.0
         for J in range(nJ):
             if awake[J] > 0.0 and np.isfinite(lam[J]):
-                index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
-                acc += np.exp(-_log_prior(J, index) - eta[nJ] * (lam[J] - low))
+                acc += np.exp(-log_prior[J] - eta[nJ] * (lam[J] - low))
         log_total = np.log(acc)
     for J in range(nJ):
         if awake[J] > 0.0 and np.isfinite(lam[J]) and np.isfinite(h[J]):
-            index = slots[J, INDEX] if born[J] == slots[J, BORN] else slots[J, PREV_INDEX]
             c[J] = h[J] + (lam[J] - low)
             if eta[nJ] < np.inf:
-                c[J] += (_log_prior(J, index) + log_total) / eta[nJ]
+                c[J] += (log_prior[J] + log_total) / eta[nJ]
     mix = _psi(eta[nJ], c) if np.isfinite(least) else least
     if np.isfinite(ideal):
         totals[C + GAPS] += max(ideal - mix, 0.0)
