@@ -138,8 +138,9 @@ def _failed(s, module, part, error):
 
 
 def make_system(s, T):
-    """The true data of the settings' SYSTEM for an episode of ``T`` steps."""
-    return system_module(s).make_system(s, T)
+    """The true data of the settings' SYSTEM for an episode of ``T`` steps, read-only (``ltv_system.read_only``):
+    every plug-in that reads them (a predictor, a controller) reads these arrays, and none can write into them."""
+    return ltv_system.read_only(system_module(s).make_system(s, T))
 
 
 def dimensions(s):
@@ -154,8 +155,8 @@ def system_columns(s):
 
 
 def solve_opt(s, system):
-    """OPT of the settings' SYSTEM on the true data of ``system``."""
-    return system_module(s).solve_opt(s, system)
+    """OPT of the settings' SYSTEM on the true data of ``system``, read-only as the data are."""
+    return ltv_system.read_only(system_module(s).solve_opt(s, system))
 
 
 _SOLVED = {}  # (settings, T) -> (system, OPT) in this process: see system_and_opt
@@ -179,6 +180,19 @@ def system_and_opt(s, T):
 def run_online(s, system, predictions, progress):
     """Online MPC of the settings' SYSTEM and BACKEND for ``predict(s, system, k, <seeds>)``."""
     return system_module(s).run_online(s, system, predictions, progress)
+
+
+def next_states(s):
+    """``(system, x, u) -> [..., T, n]``: the true next state of every step of the settings' SYSTEM, its own
+    ``next_states`` if it has a coefficient (a ConfigError if it lacks it), else that of its LQ data."""
+    module = system_module(s)
+    if not hasattr(module, "coefficient"):
+        return ltv_system.next_states
+    if not callable(getattr(module, "next_states", None)):
+        raise config.ConfigError(f"SYSTEM {s['SYSTEM']!r}: its module {module.__name__} has a coefficient and no "
+                                 "next_states(s, system, x, u), which the controllers' bench checks their states with "
+                                 "(see systems/__init__.py)")
+    return lambda system, x, u: module.next_states(s, system, x, u)
 
 
 def check_unconstrained(s, what):
@@ -313,7 +327,19 @@ def truth(s, system):
     module = system_module(s)
     coefficient = module.coefficient(s, system.T) if hasattr(module, "coefficient") else None
     weather = module.weather(s, system.T) if hasattr(module, "weather") else None
-    return predictions.Truth(system, coefficient, getattr(module, "DRAW_ENTRIES", None), weather)
+    return ltv_system.read_only(predictions.Truth(system, coefficient, getattr(module, "DRAW_ENTRIES", None), weather))
+
+
+def read_only_truth(s, call, *arguments):
+    """``call(*arguments)`` of the settings' predictor; its write into the read-only truth it is handed (numpy's
+    ValueError "... is read-only") is a ValueError naming PREDICTIONS and the way out."""
+    try:
+        return call(*arguments)
+    except ValueError as error:
+        if "read-only" not in str(error):
+            raise
+        raise ValueError(f"PREDICTIONS {s.get('PREDICTIONS', 'noise')!r}: writes into the true data it is handed, which "
+                         f"are read-only ({error}); copy what it changes (np.array(system.w), say)") from None
 
 
 def prediction_axes(s):
@@ -339,7 +365,7 @@ def predict(s, system, k, seeds):
     shape = tuple(len(values) for values in made.axes.values()) + (len(seeds),)
     if k == 0:
         return predictions.horizon_zero(truth(s, system), shape)
-    got = made.predict(truth(s, system), k, tuple(seeds))
+    got = read_only_truth(s, made.predict, truth(s, system), k, tuple(seeds))
     linear = got.linear if isinstance(got, predictions.NonlinearPredictions) else got
     if not isinstance(linear, ltv_system.Predictions) or linear.batch_shape != shape or linear.k != k:
         what = (f"batch {linear.batch_shape}, horizon {linear.k}" if isinstance(linear, ltv_system.Predictions)
@@ -365,7 +391,7 @@ def predict_entry(s, system, k, seeds, i):
     made, shape = predictor(s), (1, 1, len(seeds))
     if k > 0 and entry_alone(s):
         known = truth(s, system)
-        label, fields = list(made.fields(known, k).items())[i]
+        label, fields = list(read_only_truth(s, made.fields, known, k).items())[i]
         one = predictions.from_fields(known, k, fields, f"PREDICTIONS {s.get('PREDICTIONS')!r}, entry {label!r}")
         return predictions.take(predictions.stack([one], len(seeds)), (0,), shape)
     lengths = tuple(len(values) for values in made.axes.values())

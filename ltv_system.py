@@ -270,6 +270,38 @@ def step(system, t, x, u):
     return x @ Ad.T + u @ Bd.T + c
 
 
+def next_states(system, x, u):
+    """True next states ``[..., T, n]`` of every step of trajectories ``x [..., T+1, n]``, ``u [..., T, m]``: row t is
+    ``Ad_t x_t + Bd_t u_t + c_t`` (:func:`step` of every t at once)."""
+    Ad, Bd, c = discretize(system.A, system.B, system.w, system.variant)
+    return (np.einsum("tij,...tj->...ti", Ad, x[..., :-1, :]) + np.einsum("tij,...tj->...ti", Bd, u) + c)
+
+
+def read_only(value):
+    """``value`` with every numpy array it holds made read-only, in place, and returned.
+
+    Arrays in the attributes of dataclasses (their fields and what ``__post_init__`` derived), dicts,
+    lists and tuples are reached, and the arrays they view: a view of a read-only array cannot be
+    made writeable again, so what a plug-in is handed cannot be written through, and a write raises
+    numpy's ``ValueError`` ("... is read-only").
+    """
+    if isinstance(value, np.ndarray):
+        array = value
+        while isinstance(array, np.ndarray):
+            array.flags.writeable = False
+            array = array.base
+    elif isinstance(value, dict):
+        for item in value.values():
+            read_only(item)
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            read_only(item)
+    elif hasattr(value, "__dataclass_fields__"):
+        for item in vars(value).values():
+            read_only(item)
+    return value
+
+
 def trajectory_cost(system, x, u):
     """True cost of trajectories ``x [..., T+1, n]``, ``u [..., T, m]``; returns ``[...]``.
 

@@ -354,7 +354,8 @@ def context(s, *key):
     return controllers.Context(kind=here, settings=sys_s, predictions=source, labels=labels,
                                make_system=make_system, solve_opt=solve_opt,
                                run_online=lambda system, p: experiment.run_online(sys_s, system, p, False),
-                               time_invariant=None if here == "network" else not_time_invariant(s))
+                               time_invariant=None if here == "network" else not_time_invariant(s),
+                               next_states=experiment.next_states(sys_s))
 
 
 def chunk(s, *key):

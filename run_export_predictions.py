@@ -84,7 +84,8 @@ def main(argv=None):
     sys_s = system_settings(s)
     with lock.lock_folder(__file__, out):
         system = experiment.make_system(sys_s, s["EPISODE_LENGTH"])
-        fields = experiment.predictor(sys_s).fields(experiment.truth(sys_s, system), s["LOOKAHEAD"])
+        fields = experiment.read_only_truth(sys_s, experiment.predictor(sys_s).fields, experiment.truth(sys_s, system),
+                                            s["LOOKAHEAD"])
         (axis,) = experiment.prediction_axes(sys_s)  # the predictors with fields have one axis: their entries
         rows, files = [], {}
         for label, predicted in fields.items():

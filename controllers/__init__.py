@@ -47,7 +47,10 @@ predictions itself: it reads them from its episode, which the kind's bench built
 from dataclasses import dataclass
 from functools import cached_property
 
+import numpy as np
+
 from harness import config
+import ltv_system
 
 REGISTRY = {  # name -> import path of its class
     "fixed": "controllers.builtin:Fixed",
@@ -71,6 +74,9 @@ KINDS = {  # kind of episode -> import path of its bench (the episodes, and the 
     "network": "controllers.network:Bench",
 }
 INTERFACE = ("refuse", "run")  # what every controller class has
+# A state a controller reports may differ from the one its inputs give under the true dynamics by this fraction of
+# the largest state of its trajectory (round-off: the closed loops are computed in other orders than one step at a time).
+STATE_TOLERANCE = 1e-6
 
 
 @dataclass
@@ -94,6 +100,7 @@ class Context:
     run_online: object  # (system, predictions) -> mpc.Rollout of the system's own online MPC
     time_invariant: str = None  # why the system is not a time-invariant plant (None: it is one)
     labels: dict = None
+    next_states: object = ltv_system.next_states  # (system, x, u) -> the true next state of every step [..., T, n]
 
     @property
     def horizons(self):
@@ -106,6 +113,56 @@ class Context:
     @cached_property
     def opt(self):
         return self.solve_opt(self.system)
+
+
+def applied(name, outcome, shapes, next_states):
+    """``(x, u)``: the states and inputs of controller ``name``'s ``outcome``, checked before the bench measures them.
+
+    ``shapes``: those of ``x [..., T+1, n]`` and ``u [..., T, m]``; ``next_states(x, u)``: the true next
+    state of every step. The states start at x_0 = 0 and each follows from the one before and its
+    input (to :data:`STATE_TOLERANCE` of the trajectory's largest state; a trajectory that is not
+    finite is a divergence, flagged by its cost). Else a ValueError naming the controller: the
+    bench computes every cost from these arrays, never from what a controller says it cost.
+    """
+    where = f"CONTROLLERS {name!r}"
+    try:
+        x, u = np.asarray(outcome.x, dtype=float), np.asarray(outcome.u, dtype=float)
+    except (AttributeError, TypeError, ValueError) as error:
+        raise ValueError(f"{where}: its outcome must hold the states x and inputs u it played as arrays of numbers "
+                         f"({type(error).__name__}: {error})") from None
+    if (x.shape, u.shape) != tuple(shapes):
+        raise ValueError(f"{where}: its outcome has x of shape {x.shape} and u {u.shape}; the episode's are x "
+                         f"{shapes[0]} (from x_0 = 0) and u {shapes[1]}")
+    if np.any(x[..., 0, :] != 0.0):
+        raise ValueError(f"{where}: its states do not start at x_0 = 0")
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = np.isfinite(x).all(axis=(-2, -1)) & np.isfinite(u).all(axis=(-2, -1))
+        true = next_states(x, u)
+        off = np.where(finite, np.abs(x[..., 1:, :] - true).max(axis=(-2, -1), initial=0.0), 0.0)
+        scale = np.maximum(np.abs(x).max(axis=(-2, -1)), np.abs(true).max(axis=(-2, -1), initial=0.0))
+        wrong = finite & (off > STATE_TOLERANCE * scale)
+    if np.any(wrong):
+        first = np.unravel_index(np.argmax(wrong), wrong.shape)
+        raise ValueError(f"{where}: its states do not follow from its inputs under the true dynamics (episode batch "
+                         f"entry {first if first else 0}: off by {float(off[first]):.3g}, its largest state "
+                         f"{float(scale[first]):.3g}); report the states the applied inputs give")
+    return x, u
+
+
+def row(name, columns, extra):
+    """A results row: the bench's ``columns`` and the controller's own ``extra`` ones (a dict, or None).
+
+    The bench's columns are the bench's alone: an extra column of the same name is a ValueError naming
+    the controller and the column.
+    """
+    extra = {} if extra is None else extra
+    if not isinstance(extra, dict):
+        raise ValueError(f"CONTROLLERS {name!r}: its outcome's extra columns must be a dict, got {type(extra).__name__}")
+    clash = sorted(set(extra) & set(columns))
+    if clash:
+        raise ValueError(f"CONTROLLERS {name!r}: its extra columns {', '.join(map(repr, clash))} are the bench's own "
+                         "(measured by the bench, never by a controller); name them otherwise")
+    return {**columns, **extra}
 
 
 def find(name):
@@ -202,7 +259,13 @@ def play(names, context, bench, batch):
     for episode in bench.episodes(batch):
         played = {}
         for name, player in players.items():
-            played[name] = player.run(episode, played)
+            try:
+                played[name] = player.run(episode, played)
+            except ValueError as error:
+                if "read-only" not in str(error):
+                    raise
+                raise ValueError(f"CONTROLLERS {name!r}: writes into what its episode hands it, which is read-only "
+                                 f"({error}); copy what it changes") from None
             kept[name].append(played[name])
     return {name: players[name].finish(kept[name]) if hasattr(players[name], "finish") else kept[name]
             for name in names}

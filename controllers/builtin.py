@@ -98,7 +98,7 @@ class Fixed(ByKind):
 
     def windows(self, episode, played):
         law = episode.gains[self.context.horizons.index(self.k)] if episode.bench.keeps_laws else None
-        return windows.Outcome(episode.fixed[self.k], self.k, law=law)
+        return windows.Outcome(*episode.runs[self.k], self.k, law=law)
 
     def network(self, episode, played):
         return episode.fixed_outcome(episode.horizons.index(self.k))
@@ -108,10 +108,10 @@ class BestFixed(ByKind):
     """``best-fixed``: per seed, the fixed horizon of HORIZONS with the least total cost over the episodes, in hindsight."""
 
     def plant(self, episode, played):
-        return episode.T, [episode.fixed(k) for k in self.context.horizons]  # (u, cost) of every horizon
+        return episode.T, [episode.fixed_run(k) for k in self.context.horizons]  # (x, u, f, cost) of every horizon
 
     def windows(self, episode, played):
-        return episode.fixed
+        return episode.fixed, episode.runs
 
     def network(self, episode, played):
         return episode
@@ -124,21 +124,18 @@ class BestFixed(ByKind):
             cost = np.where(np.isfinite(episode.fixed["cost"]), episode.fixed["cost"], np.inf)
             return [episode.fixed_outcome(int(np.argmin(cost)))]
         if self.context.kind == "windows":
-            totals = np.array([sum(fixed[k]["cost"][0, 0] for fixed in runs) for k in horizons])  # [horizons, seeds]
+            totals = np.array([sum(fixed[k]["cost"][0, 0] for fixed, _ in runs) for k in horizons])  # [horizons, seeds]
             best = [horizons[i] for i in np.argmin(np.where(np.isfinite(totals), totals, np.inf), axis=0)]
-            metrics = ("cost", "opt_cost", "regret", "diverged") + (("period_cost",) if "period_cost" in runs[0][horizons[0]]
-                                                                    else ())
-            return [windows.Outcome({metric: np.array([fixed[k][metric][0, 0, i] for i, k in enumerate(best)])[None, None]
-                                     for metric in metrics},
-                                    np.array(best, float)[:, None]) for fixed in runs]
-        costs = np.array([[cost for _, cost in fixed] for _, fixed in runs])  # [episodes, horizons]
+            return [windows.Outcome(*(np.array([closed[k][j][i] for i, k in enumerate(best)]) for j in (0, 1)),
+                                    np.array(best, float)[:, None]) for _, closed in runs]
+        costs = np.array([[run[3] for run in fixed] for _, fixed in runs])  # [episodes, horizons]
         best = int(np.argmin(costs.sum(axis=0)))
         k = horizons[best]
         out = []
-        for e, (T, fixed) in enumerate(runs):
+        for T, fixed in runs:
             times = plant.trace_times(T)
-            out.append(plant.Outcome(costs[e, best], fixed[best][0], np.full(times.size, float(k)),
-                                     np.tile(plant.masked(self.K, k), (times.size, 1))))
+            x, u = fixed[best][:2]
+            out.append(plant.Outcome(x, u, np.full(times.size, float(k)), np.tile(plant.masked(self.K, k), (times.size, 1))))
         return out
 
 
@@ -173,7 +170,7 @@ class Baps(ByKind):
             seeds, steps = np.arange(arm.shape[0])[:, None], np.arange(arm.shape[1])[None, :]
             law = (np.stack([one.K for one in episode.published])[seeds, arm, steps],
                    np.stack([one.kff for one in episode.published])[seeds, arm, steps])
-        return windows.Outcome(episode.played(x, u), np.asarray(self.context.horizons, float)[arm], law=law)
+        return windows.Outcome(x, u, np.asarray(self.context.horizons, float)[arm], law=law)
 
 
 class Gaps(ByKind):
@@ -199,7 +196,7 @@ class Gaps(ByKind):
         with np.errstate(over="ignore", invalid="ignore"):
             x, u, _ = _stacked(p.run(one) for p, one in zip(self.players, episode.published))
             law = _law(episode, episode.published[0].window.K, x, u)
-        return windows.Outcome(episode.played(x, u), np.nan, final=[p.final for p in self.players], law=law)
+        return windows.Outcome(x, u, np.nan, final=[p.final for p in self.players], law=law)
 
 
 class GapsFinal(Gaps):
@@ -214,8 +211,8 @@ class GapsFinal(Gaps):
     def plant(self, episode, played):
         theta = played["gaps"].final
         times = plant.trace_times(episode.T)
-        _, u, cost = plant.closed_loop(episode, plant.feedforward(episode, episode.what * theta[None, :, None]))
-        return plant.Outcome(cost, u, np.full(times.size, np.nan), np.tile(theta, (times.size, 1)))
+        x, u, _ = plant.closed_loop(episode, plant.feedforward(episode, episode.what * theta[None, :, None]))
+        return plant.Outcome(x, u, np.full(times.size, np.nan), np.tile(theta, (times.size, 1)))
 
     def windows(self, episode, played):
         runs = []
@@ -223,7 +220,7 @@ class GapsFinal(Gaps):
             for theta, one in zip(played["gaps"].final, episode.published):
                 final = np.broadcast_to(theta, (episode.T, one.window.G.shape[1]))
                 runs.append(one.closed_loop(one.feedforward(final)))
-        return windows.Outcome(episode.played(*_stacked(runs)), np.nan)
+        return windows.Outcome(*_stacked(runs), np.nan)
 
 
 class SelfTuningLambda(ByKind):
@@ -249,7 +246,7 @@ class SelfTuningLambda(ByKind):
         with np.errstate(over="ignore", invalid="ignore"):
             x, u, _ = _stacked(p.run(one) for p, one in zip(self.players, episode.published))
             law = _law(episode, episode.published[0].window.K, x, u)
-        return windows.Outcome(episode.played(x, u), np.nan, law=law)
+        return windows.Outcome(x, u, np.nan, law=law)
 
 
 class OracleStatistics(ByKind):
@@ -303,7 +300,8 @@ class Averaged(ByKind):
             K, kff = mpc.window_gains(predictions, episode.system.variant, self.context.settings["TERMINAL_COST"],
                                       episode.opt)
             law = (K[0, 0], kff[0, 0])
-        return windows.Outcome(episode.evaluate(self.context.run_online(episode.system, predictions)), self.K, law=law)
+        rollout = self.context.run_online(episode.system, predictions)
+        return windows.Outcome(rollout.x[0, 0], rollout.u[0, 0], self.K, law=law)
 
 
 class Corrected(Averaged):
@@ -318,7 +316,7 @@ class BootstrapHorizon(ByKind):
     def network(self, episode, played):
         horizon = network.bootstrap_horizons(episode.base, episode.system, episode.horizons, episode.K, episode.kff)
         gains = network.scheduled_gains(episode.horizons, episode.K, episode.kff, horizon)
-        return network.Outcome(network.gains_metrics(episode.system, episode.opt, *gains), horizon, law=gains)
+        return network.Outcome(*network.gains_rollout(episode.system, *gains), horizon, law=gains)
 
 
 class Hedge(ByKind):
@@ -432,18 +430,18 @@ class Hedge(ByKind):
         return np.stack([episode.fixed_run(int(name[len("fixed-"):]))[2] if name.startswith("fixed-")
                          else hedge.plant_feedforward(episode, played[name].u) for name in self.candidates])
 
-    def _plant_outcome(self, episode, played, cost, u, chosen, truncation):
+    def _plant_outcome(self, episode, played, x, u, chosen, truncation):
         """The plant's outcome: the horizon of the heaviest candidate at every trace time, the columns."""
         horizons = np.stack([played[name].horizon for name in self.candidates])  # [C, points]
         leader = np.argmax(chosen, axis=1)
-        return plant.Outcome(cost, u, horizons[leader, np.arange(leader.size)], np.full((leader.size, self.K), np.nan),
+        return plant.Outcome(x, u, horizons[leader, np.arange(leader.size)], np.full((leader.size, self.K), np.nan),
                              extra=self._extra(0, hedge.delay(episode.plant.F), truncation, chosen))
 
     def plant(self, episode, played):
-        _, u, cost, chosen, truncation = hedge.hedge_plant(episode, self._feedforwards(episode, played), self.state,
-                                                           self.price)
+        x, u, _, chosen, truncation = hedge.hedge_plant(episode, self._feedforwards(episode, played), self.state,
+                                                        self.price)
         self.steps += episode.T
-        return self._plant_outcome(episode, played, cost, u, chosen, truncation)
+        return self._plant_outcome(episode, played, x, u, chosen, truncation)
 
     def _laws(self, episode, played):
         """``(x, u, weights [S, T, C], D, truncation)`` of hedge over the laws the candidates applied."""
@@ -469,14 +467,13 @@ class Hedge(ByKind):
         horizons = np.stack([np.broadcast_to(np.asarray(played[name].horizon, float), (S, T))
                              for name in self.candidates], axis=1)  # [S, C, T]
         chosen = np.take_along_axis(horizons, np.argmax(weights, axis=2)[:, None, :], axis=1)[:, 0]
-        return windows.Outcome(episode.played(x, u), chosen, extra=extra)
+        return windows.Outcome(x, u, chosen, extra=extra)
 
     def network(self, episode, played):
         x, u, weights, D, truncation = self._laws(episode, played)
         horizons = np.stack([np.asarray(played[name].horizon, float) for name in self.candidates])  # [C, T]
         chosen = horizons[np.argmax(weights[0], axis=1), np.arange(episode.T)]
-        return network.Outcome(network.trajectory_metrics(episode.system, episode.opt, x[0], u[0]), chosen,
-                               extra=self._extra(0, D, truncation[0], weights[0]))
+        return network.Outcome(x[0], u[0], chosen, extra=self._extra(0, D, truncation[0], weights[0]))
 
 
 
@@ -493,10 +490,10 @@ class AdaptiveHedge(Hedge):
         return self.learner.columns(b, D)
 
     def plant(self, episode, played):
-        _, u, cost, weights, truncation = adaptive_hedge.run_plant(episode, self._feedforwards(episode, played),
-                                                                   self.learner, self.price)
+        x, u, _, weights, truncation = adaptive_hedge.run_plant(episode, self._feedforwards(episode, played),
+                                                                self.learner, self.price)
         self.steps += episode.T
-        return self._plant_outcome(episode, played, cost, u, weights[plant.trace_times(episode.T)], truncation)
+        return self._plant_outcome(episode, played, x, u, weights[plant.trace_times(episode.T)], truncation)
 
 
 def _price(context):

@@ -17,6 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
+import controllers
 from controllers.plant import trace_times
 import ltv_system
 import mpc
@@ -44,9 +45,13 @@ def gains_metrics(system, opt, K, kff):
     As ``mpc.evaluate`` of ``mpc.run_mpc``'s rollout: diverged is a cost that is not finite or
     above ``mpc.DIVERGENCE_FACTOR`` times OPT's.
     """
+    return trajectory_metrics(system, opt, *gains_rollout(system, K, kff))
+
+
+def gains_rollout(system, K, kff):
+    """``(x [..., T+1, n], u [..., T, m])``: the true closed loops ``u_t = -K_t x_t - kff_t`` from x_0 = 0."""
     with np.errstate(over="ignore", invalid="ignore"):
-        x, u = mpc.rollout_gains(system, K, kff)
-    return trajectory_metrics(system, opt, x, u)
+        return mpc.rollout_gains(system, K, kff)
 
 
 def trajectory_metrics(system, opt, x, u):
@@ -112,9 +117,10 @@ def scheduled_gains(horizons, K, kff, horizon):
 
 @dataclass
 class Outcome:
-    """One episode of a controller on a network's predictions."""
+    """One episode of a controller on a network's predictions: the closed loop it played (the bench measures it)."""
 
-    metrics: dict  # {"cost", "regret", "diverged"} of the episode (gains_metrics)
+    x: np.ndarray  # [T+1, n] the true states, from x_0 = 0
+    u: np.ndarray  # [T, m] the applied inputs
     horizon: np.ndarray  # [T] the horizon in force at every step
     law: tuple = None  # (K [T, m, n], kff [T, m]): the applied law u_t = -K_t x_t - kff_t
     extra: dict = None  # further columns of the controller's row (hedge: its guarantee, checked)
@@ -124,22 +130,27 @@ class Episode:
     """The episode of a network's predictions: the predicted data, the true system and the runs of every horizon."""
 
     def __init__(self, base, system, opt, horizons, terminal_cost):
-        self.base, self.system, self.opt, self.horizons = base, system, opt, tuple(horizons)
-        self.K, self.kff = horizon_gains(base, system, self.horizons, terminal_cost)
+        self.base, self.system, self.opt, self.horizons = ltv_system.read_only(base), system, opt, tuple(horizons)
+        self.K, self.kff = ltv_system.read_only(horizon_gains(base, system, self.horizons, terminal_cost))
 
     @property
     def T(self):
         return self.system.T
 
     @cached_property
+    def runs(self):
+        """``(x [horizons, T+1, n], u [horizons, T, m])``: the true closed loops of the fixed horizons."""
+        return ltv_system.read_only(gains_rollout(self.system, self.K, self.kff))
+
+    @cached_property
     def fixed(self):
         """:func:`gains_metrics` of the fixed horizons, ``[horizons]`` each."""
-        return gains_metrics(self.system, self.opt, self.K, self.kff)
+        return ltv_system.read_only(trajectory_metrics(self.system, self.opt, *self.runs))
 
     def fixed_outcome(self, i):
         """The :class:`Outcome` of the fixed horizon ``horizons[i]``."""
-        return Outcome({metric: values[i] for metric, values in self.fixed.items()},
-                       np.full(self.T, self.horizons[i]), law=(self.K[i], self.kff[i]))
+        x, u = self.runs
+        return Outcome(x[i], u[i], np.full(self.T, self.horizons[i]), law=(self.K[i], self.kff[i]))
 
 
 class Bench:
@@ -162,10 +173,15 @@ class Bench:
                       s["TERMINAL_COST"])
 
     def rows(self, name, batch, outcomes):
+        """``([row], [traces])`` of one controller's :class:`Outcome`: its closed loop checked and measured here."""
         (outcome,) = outcomes
-        metrics, horizon = outcome.metrics, outcome.horizon
-        row = {"controller": name, **self.context.labels, "cost": float(metrics["cost"]), "cost_vs_lqr": np.nan,
-               "opt_cost": self.opt.cost, "regret": float(metrics["regret"]), "diverged": bool(metrics["diverged"]),
-               "median_horizon": float(np.median(horizon)), **(outcome.extra or {})}
-        times = trace_times(self.system.T)
+        T, n, m = self.system.T, self.system.layout.n, self.system.layout.m
+        x, u = controllers.applied(name, outcome, ((T + 1, n), (T, m)),
+                                   lambda x, u: ltv_system.next_states(self.system, x, u))
+        metrics, horizon = trajectory_metrics(self.system, self.opt, x, u), outcome.horizon
+        row = controllers.row(name, {
+            "controller": name, **self.context.labels, "cost": float(metrics["cost"]), "cost_vs_lqr": np.nan,
+            "opt_cost": self.opt.cost, "regret": float(metrics["regret"]), "diverged": bool(metrics["diverged"]),
+            "median_horizon": float(np.median(horizon))}, outcome.extra)
+        times = trace_times(T)
         return [row], [{"time": times, "horizon": horizon[times].astype(float)}]

@@ -39,9 +39,9 @@ class OracleStatistics:
     def run(self, episode):
         T, K, n = episode.T, episode.K, episode.w.shape[1]
         wtilde = _corrected(episode.what, self.gain, K, n)
-        _, u, cost = closed_loop(episode, feedforward(episode, wtilde))
+        x, u, _ = closed_loop(episode, feedforward(episode, wtilde))
         times = trace_times(T)
-        return Outcome(cost, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
+        return Outcome(x, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
 
 
 def _corrected(what, gain, K, n):
@@ -80,9 +80,9 @@ class LeastSquares:
         wtilde[np.arange(T)[:, None] + np.arange(K)[None, :] >= T] = 0.0
         rest = slice(seen, max(T - K + 1, seen))  # the solves whose whole window is in the episode
         self.gram, self.cross = gram + X[rest].T @ X[rest], cross + Y[rest].T @ X[rest]
-        _, u, cost = closed_loop(episode, feedforward(episode, wtilde))
+        x, u, _ = closed_loop(episode, feedforward(episode, wtilde))
         times = trace_times(T)
-        return Outcome(cost, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
+        return Outcome(x, u, np.full(times.size, np.nan), np.full((times.size, K), np.nan))
 
 
 class PluginHorizon:
@@ -113,9 +113,9 @@ class PluginHorizon:
         rest = slice(seen, max(T - K + 1, seen))
         self.moments, self.count = moments + z[rest].T @ z[rest], count + rest.stop - seen
         mask = (np.arange(K)[None, :] < horizon[:, None]).astype(float)
-        _, u, cost = closed_loop(episode, feedforward(episode, episode.what * mask[:, :, None]))
+        x, u, _ = closed_loop(episode, feedforward(episode, episode.what * mask[:, :, None]))
         times = trace_times(T)
-        return Outcome(cost, u, horizon[times].astype(float), mask[times])
+        return Outcome(x, u, horizon[times].astype(float), mask[times])
 
 
 def _regret_forms(weight, K, n):

@@ -31,6 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+import controllers
+import ltv_system
+
 TRACE_POINTS = 200  # times at which a row's chosen horizon and trusts are kept (results' arrays)
 # Memory and time of the controllers of a time-invariant system, estimates for the budget check
 # (harness/budget.py): run_adaptive_horizon.py --episode_length=100000 (16 controllers, K = 7) peaked at 442 MB
@@ -166,14 +169,9 @@ class Episode:
         if k not in self._fixed:
             M = self.plant.gains(max(k, 1))
             f = -np.einsum("tin,imn->tm", self.what[:, :k], M[:k]) if k else np.zeros((self.T, M.shape[1]))
-            self._fixed[k] = closed_loop(self, f) + (f,)
+            self._fixed[k] = ltv_system.read_only(closed_loop(self, f) + (f,))
         x, u, cost, f = self._fixed[k]
         return x, u, f, cost
-
-    def fixed(self, k):
-        """``(u [T, m], cost)`` of MPC with horizon k (:class:`Fixed`)."""
-        x, u, f, cost = self.fixed_run(k)
-        return u, cost
 
     def fixed_cost(self, k):
         return self.fixed_run(k)[3]
@@ -192,7 +190,12 @@ def closed_loop(episode, f):
     p = episode.plant
     x = rollout(p.F, f @ p.B.T + episode.w)
     u = f - x[:-1] @ p.K.T
-    return x, u, stage_costs(p, x, u).sum() + x[-1] @ p.P @ x[-1]
+    return x, u, trajectory_cost(p, x, u)
+
+
+def trajectory_cost(plant, x, u):
+    """The true cost ``sum_t x_t'Q x_t + u_t'R u_t + x_T'P x_T`` of states ``x [T+1, n]`` and inputs ``u [T, m]``."""
+    return stage_costs(plant, x, u).sum() + x[-1] @ plant.P @ x[-1]
 
 
 def stage_costs(plant, x, u):
@@ -221,9 +224,10 @@ def trace_times(T):
 
 @dataclass
 class Outcome:
-    """What one episode of a controller gives: its cost and inputs, its horizon / trusts at :func:`trace_times`."""
+    """What one episode of a controller gives: the states and inputs it played, its horizon / trusts at
+    :func:`trace_times`. The bench computes the cost from ``x`` and ``u`` (:meth:`Bench.cost`)."""
 
-    cost: float
+    x: np.ndarray  # [T+1, n] the states of its closed loop, from x_0 = 0
     u: np.ndarray  # [T, m] the applied inputs
     horizon: np.ndarray  # [points] the horizon in force (NaN: the controller does not pick one)
     trust: np.ndarray  # [points, K] the trust of every lookahead (NaN: not a per-lookahead trust)
@@ -246,9 +250,8 @@ class Fixed:
 
     def run(self, episode):
         times = trace_times(episode.T)
-        u, cost = episode.fixed(self.k)
-        return Outcome(cost, u, np.full(times.size, float(self.k)),
-                       np.tile(masked(episode.K, self.k), (times.size, 1)))
+        x, u, _, _ = episode.fixed_run(self.k)
+        return Outcome(x, u, np.full(times.size, float(self.k)), np.tile(masked(episode.K, self.k), (times.size, 1)))
 
 
 def cost_scale(episode):
@@ -309,7 +312,7 @@ class Bench:
     def __init__(self, context, classes):
         self.context = context
         self.system = context.system
-        self.plant = Plant.of(self.system)
+        self.plant = ltv_system.read_only(Plant.of(self.system))
         T, n = self.system.w.shape
         truth = Episode(self.plant, self.system.w, np.zeros((T, 1, n)))  # the same w in every episode
         self.opt, self.lqr = opt_cost(truth), truth.fixed_cost(0)
@@ -319,12 +322,22 @@ class Bench:
         return [(seed,) for seed in self.context.settings["SEEDS"]]
 
     def episodes(self, batch):
-        """The episodes of one seed, built one at a time."""
+        """The episodes of one seed, built one at a time; what a controller reads of them is read-only."""
         (seed,) = batch
         K = max(self.context.horizons)
         for e in range(self.context.settings["EPISODES"]):
-            what = self.context.predictions.disturbances(self.system, K, seed, e)
+            what = ltv_system.read_only(np.asarray(self.context.predictions.disturbances(self.system, K, seed, e), float))
             yield Episode(self.plant, self.system.w, what)
+
+    def cost(self, name, outcome):
+        """The true cost of the states and inputs of controller ``name``'s ``outcome``, checked
+        (``controllers.applied``): the bench's own measure, whatever the controller computed."""
+        T, n = self.system.w.shape
+        p = self.plant
+        x, u = controllers.applied(name, outcome, ((T + 1, n), (T, p.B.shape[1])),
+                                   lambda x, u: x[:-1] @ p.A.T + u @ p.B.T + self.system.w)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(trajectory_cost(p, x, u))
 
     def rows(self, name, batch, outcomes):
         """``(rows, traces)`` of one controller's :class:`Outcome` of every episode of one seed."""
@@ -332,10 +345,11 @@ class Bench:
         times = trace_times(self.system.T)
         rows, traces = [], []
         for e, outcome in enumerate(outcomes):
-            rows.append({"controller": name, **self.context.labels, "seed": seed, "episode": e, "cost": outcome.cost,
-                         "cost_vs_lqr": outcome.cost / self.lqr, "opt_cost": self.opt,
-                         "regret": outcome.cost - self.opt, "diverged": not np.isfinite(outcome.cost),
-                         **(outcome.extra or {})})
+            cost = self.cost(name, outcome)
+            rows.append(controllers.row(name, {
+                "controller": name, **self.context.labels, "seed": seed, "episode": e, "cost": cost,
+                "cost_vs_lqr": cost / self.lqr, "opt_cost": self.opt, "regret": cost - self.opt,
+                "diverged": not np.isfinite(cost)}, outcome.extra))
             traces.append({"time": times, "horizon": outcome.horizon, "trust": outcome.trust})
         return rows, traces
 

@@ -72,10 +72,9 @@ class Baps:
                 loss = scale * stage_costs(p, x[t: end + 1], u[t:end]).sum()
                 self.y[arm] *= np.exp(-rate * loss / self.y[arm])
             t = end
-        cost = stage_costs(p, x, u).sum() + x[-1] @ p.P @ x[-1]
         times = trace_times(T)
         horizon = arm_at[times].astype(float)
-        return Outcome(cost, u, horizon, (np.arange(episode.K)[None, :] < horizon[:, None]).astype(float))
+        return Outcome(x, u, horizon, (np.arange(episode.K)[None, :] < horizon[:, None]).astype(float))
 
 
 class Gaps:
@@ -119,14 +118,11 @@ class Gaps:
                 z, z_next = zs[t], zs[t + 1]
                 z_next[n:] = high(low(z[n:] - dot(z, Gz[i]), 0.0), 1.0)
                 z_next[:n] = dot(Z[i], z) + w[t]
-        xs, thetas, theta, x = zs[:, :n], zs[:-1, n:], zs[-1, n:], zs[-1, :n]
+        xs, thetas, theta = zs[:, :n], zs[:-1, n:], zs[-1, n:]
         times = trace_times(T)
-        trust = np.empty((times.size, K))
         u = np.einsum("tmi,ti->tm", Phi, thetas) - xs[:-1] @ p.K.T
-        cost = stage_costs(p, xs, u).sum() + x @ p.P @ x
-        trust[:] = thetas[times]
         self.theta = self.final = theta
-        return Outcome(cost, u, np.full(times.size, np.nan), trust, final=theta)
+        return Outcome(xs, u, np.full(times.size, np.nan), thetas[times], final=theta)
 
 
 def _impacts(plant, values):
@@ -175,7 +171,7 @@ class SelfTuningLambda:
         inner = ((eta @ p.H) * etahat).sum(axis=-1)  # [K, T]
         square = ((etahat @ p.H) * etahat).sum(axis=-1)
         lam, self.kept = leader_trusts(inner, square, self.kept)
-        _, u, cost = closed_loop(episode, feedforward(episode, episode.what * lam[:, None, None]))
+        x, u, _ = closed_loop(episode, feedforward(episode, episode.what * lam[:, None, None]))
         times = trace_times(T)
-        return Outcome(cost, u, np.full(times.size, np.nan), np.tile(lam[times, None], (1, K)))
+        return Outcome(x, u, np.full(times.size, np.nan), np.tile(lam[times, None], (1, K)))
 

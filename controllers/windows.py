@@ -10,9 +10,11 @@ An episode here is one episode of every noise seed of SEEDS at once, the batch `
 
 The predictions of the longest horizon, the window quantities of the published rules
 (``adaptive_varying.sensitivities``) and their per-seed episodes are computed when first asked
-for. Every controller's :class:`Outcome` holds the ``mpc.evaluate`` metrics of the batch
-(:meth:`Episode.evaluate`) and, when the settings' COST_PERIOD is a number of steps, the true cost
-of every period of that many steps (``period_cost``), written per row into the traces.
+for. Every controller's :class:`Outcome` holds the closed loops it played, every seed's states and
+inputs; the bench checks that the states follow from the inputs under the true dynamics and
+measures them (:meth:`Bench.metrics`): the true cost, the regret, the divergence flag and, when the
+settings' COST_PERIOD is a number of steps, the true cost of every period of that many steps
+(``period_cost``), written per row into the traces.
 """
 
 from dataclasses import dataclass
@@ -20,6 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
+import controllers
 from controllers import adaptive_varying
 from controllers.plant import trace_times
 import ltv_system
@@ -28,9 +31,10 @@ import mpc
 
 @dataclass
 class Outcome:
-    """One episode of every seed of a controller on a time-varying system."""
+    """One episode of every seed of a controller on a time-varying system: the closed loops it played."""
 
-    metrics: dict  # mpc.evaluate of the batch [1, 1, S]
+    x: np.ndarray  # [S, T+1, n] the true states of every seed, from x_0 = 0
+    u: np.ndarray  # [S, T, m] the applied inputs
     horizon: object  # the horizon in force: [S, T], or one number for every seed and step; NaN: none picked
     final: list = None  # per seed, the trusts the controller ends the episode with (GAPS)
     law: tuple = None  # (K [S, T, m, n], kff [S, T, m]): the applied law u_t = -K_t x_t - kff_t, if asked (READS_LAWS)
@@ -44,17 +48,21 @@ class Episode:
         self.bench, self.seeds, self.episode = bench, seeds, episode
         context, system, opt = bench.context, bench.system, bench.opt
         self.system, self.opt = system, opt
-        self.fixed, self.gains = {}, []  # horizon -> metrics; per horizon, (K [S, T, m, n], kff [S, T, m])
+        # horizon -> the closed loops (x [S, T+1, n], u [S, T, m]) and their metrics; per horizon, the gains
+        # (K [S, T, m, n], kff [S, T, m])
+        self.runs, self.fixed, self.gains = {}, {}, []
         for k in context.horizons:
-            predictions = context.predictions(system, k, seeds, episode)
+            predictions = ltv_system.read_only(context.predictions(system, k, seeds, episode))
             if bench.plays_gains:  # the gains the published controllers play (riccati: the system's MPC), run once
                 K_k, kff_k = mpc.window_gains(predictions, system.variant, context.settings["TERMINAL_COST"], opt)
-                self.gains.append((K_k[0, 0], kff_k[0, 0]))
+                self.gains.append(ltv_system.read_only((K_k[0, 0], kff_k[0, 0])))
                 with np.errstate(over="ignore", invalid="ignore"):
-                    rollout = self.rollout(predictions, *mpc.rollout_gains(system, K_k, kff_k))
+                    x, u = mpc.rollout_gains(system, K_k, kff_k)
             else:
                 rollout = context.run_online(system, predictions)
-            self.fixed[k] = self.evaluate(rollout)
+                x, u = rollout.x, rollout.u
+            self.runs[k] = ltv_system.read_only((x[0, 0], u[0, 0]))
+            self.fixed[k] = ltv_system.read_only(bench.metrics(*self.runs[k]))
 
     @property
     def T(self):
@@ -63,27 +71,8 @@ class Episode:
     @cached_property
     def longest(self):
         """The predictions of the longest horizon of HORIZONS, ``ltv_system.Predictions`` of batch [1, 1, S]."""
-        return self.bench.context.predictions(self.system, max(self.bench.context.horizons), self.seeds, self.episode)
-
-    def rollout(self, predictions, x, u):
-        """``mpc.Rollout`` of the closed loops ``x, u`` run on ``predictions`` (the terminal cost their last solve predicts)."""
-        return mpc.Rollout(x=x, u=u, terminal_published=mpc.published_terminal(self.system, predictions, x, u))
-
-    def evaluate(self, rollout):
-        """``mpc.evaluate`` metrics of ``rollout`` (batch [1, 1, S]) and, with COST_PERIOD, ``period_cost``
-        ``[1, 1, S, periods]`` (``ltv_system.period_costs``)."""
-        metrics = mpc.evaluate(self.system, self.opt, rollout)
-        period = self.bench.period
-        if period:
-            with np.errstate(over="ignore", invalid="ignore"):
-                metrics["period_cost"] = ltv_system.period_costs(self.system, rollout.x, rollout.u, period)
-        return metrics
-
-    def played(self, x, u):
-        """:meth:`evaluate` of the closed loops ``x [S, T+1, n]``, ``u [S, T, m]`` on the longest predictions."""
-        with np.errstate(over="ignore", invalid="ignore"):
-            rollout = self.rollout(self.longest, x[None, None], u[None, None])
-        return self.evaluate(rollout)
+        context = self.bench.context
+        return ltv_system.read_only(context.predictions(self.system, max(context.horizons), self.seeds, self.episode))
 
     @cached_property
     def published(self):
@@ -92,8 +81,9 @@ class Episode:
         kff = np.stack([g[1] for g in self.gains], axis=1)
         cost = np.array([self.fixed[k]["cost"][0, 0] for k in self.bench.context.horizons])  # [arms, seeds]
         what = adaptive_varying.predicted_disturbances(self.longest)[0, 0]
-        return [adaptive_varying.Episode(system=self.system, K=K[i], kff=kff[i], cost=cost[:, i],
-                                         window=self.bench.window, what=what[i]) for i in range(K.shape[0])]
+        return ltv_system.read_only([adaptive_varying.Episode(system=self.system, K=K[i], kff=kff[i], cost=cost[:, i],
+                                                              window=self.bench.window, what=what[i])
+                                     for i in range(K.shape[0])])
 
 
 class Bench:
@@ -113,8 +103,20 @@ class Bench:
     @cached_property
     def window(self):
         """``adaptive_varying.sensitivities`` of the longest horizon on the true data."""
-        return adaptive_varying.sensitivities(self.system, max(self.context.horizons),
-                                              self.context.settings["TERMINAL_COST"], self.opt)
+        return ltv_system.read_only(adaptive_varying.sensitivities(self.system, max(self.context.horizons),
+                                                                   self.context.settings["TERMINAL_COST"], self.opt))
+
+    def metrics(self, x, u):
+        """The true cost, OPT's, the regret and the divergence flag (``mpc.evaluate``'s) of the closed loops
+        ``x [S, T+1, n]``, ``u [S, T, m]``, batch [1, 1, S], and with COST_PERIOD ``period_cost [1, 1, S, periods]``."""
+        x, u = x[None, None], u[None, None]
+        with np.errstate(over="ignore", invalid="ignore"):
+            cost = ltv_system.trajectory_cost(self.system, x, u)
+            metrics = {"cost": cost, "opt_cost": np.full(cost.shape, self.opt.cost), "regret": cost - self.opt.cost,
+                       "diverged": ~np.isfinite(cost) | (cost > mpc.DIVERGENCE_FACTOR * self.opt.cost)}
+            if self.period:
+                metrics["period_cost"] = ltv_system.period_costs(self.system, x, u, self.period)
+        return metrics
 
     def batches(self):
         """One batch: every seed of SEEDS, its episodes run one after another."""
@@ -128,18 +130,20 @@ class Bench:
         """``(rows, traces)`` of one controller's :class:`Outcome` of every episode, seed by seed."""
         times = trace_times(self.system.T)
         rows, traces = [], []
+        S, (T, n, m) = len(batch), (self.system.T, self.system.layout.n, self.system.layout.m)
         for e, outcome in enumerate(outcomes):
-            horizon = np.broadcast_to(outcome.horizon, (len(batch), self.system.T))
+            x, u = controllers.applied(name, outcome, ((S, T + 1, n), (S, T, m)),
+                                       lambda x, u: self.context.next_states(self.system, x, u))
+            metrics = self.metrics(x, u)
+            horizon = np.broadcast_to(outcome.horizon, (S, T))
             for i, seed in enumerate(batch):
-                metrics = outcome.metrics
-                rows.append({"controller": name, **self.context.labels, "seed": seed, "episode": e,
-                             "cost": metrics["cost"][0, 0, i], "cost_vs_lqr": np.nan,
-                             "opt_cost": metrics["opt_cost"][0, 0, i], "regret": metrics["regret"][0, 0, i],
-                             "diverged": bool(metrics["diverged"][0, 0, i]), **(outcome.extra[i] if outcome.extra else {})})
+                rows.append(controllers.row(name, {
+                    "controller": name, **self.context.labels, "seed": seed, "episode": e,
+                    "cost": metrics["cost"][0, 0, i], "cost_vs_lqr": np.nan, "opt_cost": metrics["opt_cost"][0, 0, i],
+                    "regret": metrics["regret"][0, 0, i], "diverged": bool(metrics["diverged"][0, 0, i])},
+                    outcome.extra[i] if outcome.extra else None))
                 traces.append({"time": times,
                                "horizon": np.broadcast_to(np.asarray(horizon[i][times], float), times.shape).copy()})
-                if self.period:  # NaN for a controller of one's own that evaluated its episode itself
-                    periods = -(-self.system.T // self.period)
-                    traces[-1]["period_cost"] = (metrics["period_cost"][0, 0, i] if "period_cost" in metrics
-                                                 else np.full(periods, np.nan))
+                if self.period:
+                    traces[-1]["period_cost"] = metrics["period_cost"][0, 0, i]
         return rows, traces

@@ -104,6 +104,13 @@ def step(system, gamma, t, x, u, nonlinearity="coupled"):
     return ltv_system.step(system, t, x, u) + _gain(system.variant) * g * phi(x, nonlinearity)
 
 
+def next_states(system, gamma, x, u, nonlinearity="coupled"):
+    """True next states of every step, ``[..., T, n]``, of trajectories ``x [..., T+1, n]``, ``u [..., T, m]``
+    (:func:`step` of every t at once)."""
+    g = per_step(gamma, system.T)[:, None]
+    return ltv_system.next_states(system, x, u) + _gain(system.variant) * g * phi(x[..., :-1, :], nonlinearity)
+
+
 def linearized(system, gamma, nonlinearity="coupled"):
     """The LTV system of the linearization at x = 0: ``A_t + gamma_t dphi/dx(0)``."""
     J = jacobian(system.layout.n, nonlinearity)

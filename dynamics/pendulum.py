@@ -87,6 +87,11 @@ def step(system, t, x, u):
     return nonlinear_system.step(system, gravity(system.T), t, x, u, NONLINEARITY)
 
 
+def next_states(system, x, u):
+    """True next states of every step of the pendulum's trajectories (``nonlinear_system.next_states``)."""
+    return nonlinear_system.next_states(system, gravity(system.T), x, u, NONLINEARITY)
+
+
 def solve_opt(system, u_max=np.inf):
     """OPT of the pendulum (``nonlinear_system.solve_opt``)."""
     return nonlinear_system.solve_opt(system, gravity(system.T), u_max, NONLINEARITY)

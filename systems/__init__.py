@@ -25,6 +25,10 @@ of the script (its UPPER_CASE constants after the overrides, checked)::
     coefficient(s, T)                         optional, for a nonlinear system: the true coefficient of its
                                               nonlinearity, a number or [T]; its predictions are then
                                               ``predictions.NonlinearPredictions`` (the coefficient predicted too)
+    next_states(s, system, x, u)              with ``coefficient``: its true next state of every step of trajectories
+                                              x [..., T+1, n], u [..., T, m], [..., T, n] (run_adaptive_horizon.py's
+                                              bench checks the states a controller reports with it; an LQ system's are
+                                              those of its data, ``ltv_system.next_states``)
     DRAW_ENTRIES                              optional: the entries the noise models perturb, per noise type
                                               (``published_draws.prediction_errors``; default: every entry)
     disturbance_covariance(s)                 optional: E[w_t w_t'], w iid over time (run_adaptive_horizon.py's

@@ -32,6 +32,10 @@ def coefficient(s, T):
     return s["GAMMA"]
 
 
+def next_states(s, system, x, u):
+    return nonlinear_system.next_states(system, s["GAMMA"], x, u)
+
+
 def solve_opt(s, system):
     return nonlinear_system.solve_opt(system, s["GAMMA"], s["U_MAX"])
 

@@ -34,6 +34,10 @@ def coefficient(s, T):
     return pendulum.gravity(T)
 
 
+def next_states(s, system, x, u):
+    return pendulum.next_states(system, x, u)
+
+
 def solve_opt(s, system):
     return pendulum.solve_opt(system, s["U_MAX"])
 

@@ -77,14 +77,19 @@ def run_seed(names, horizons, eps, episodes):
     return controllers.play(names, context, types.SimpleNamespace(episodes=lambda batch: iter(episodes)), (0,))
 
 
+def cost_of(episode, outcome):
+    """The true cost of an outcome's states and inputs, as the plant's bench measures it."""
+    return plant.trajectory_cost(episode.plant, outcome.x, outcome.u)
+
+
 @pytest.fixture(scope="module")
 def benchmark():
     """Every controller on the GAPS benchmark, T = 10^4."""
     _, episode = _episode(10_000)
     names = controllers.expand(run_adaptive_horizon.CONTROLLERS, tuple(range(8)))
     outcomes = run_seed(names, tuple(range(8)), EPS, [episode])
-    lqr = outcomes["fixed-0"][0].cost
-    return {name: out[0].cost / lqr for name, out in outcomes.items()}, episode
+    lqr = cost_of(episode, outcomes["fixed-0"][0])
+    return {name: cost_of(episode, out[0]) / lqr for name, out in outcomes.items()}, episode
 
 
 def test_rollout_equals_the_step_by_step_recursion():
@@ -106,7 +111,7 @@ def test_fixed_horizons_and_opt_equal_receding_horizon_mpc():
     for k in (0, 1, 3, 7):
         predictions = noise_models.noisy_predictions(system, k, ("disturbance",), (EPS,), (0,), noise_model="cumulative")
         rollout = mpc.run_mpc(system, predictions, terminal_cost="dare")
-        u, cost = episode.fixed(k)
+        _, u, _, cost = episode.fixed_run(k)
         np.testing.assert_allclose(u, rollout.u[0, 0, 0], rtol=1e-9, atol=1e-12)
         assert cost == pytest.approx(float(ls.trajectory_cost(system, rollout.x, rollout.u).item()), rel=1e-10)
     assert plant.opt_cost(episode) == pytest.approx(float(mpc.solve_opt(system).cost), rel=1e-10)
@@ -176,7 +181,7 @@ def test_gaps_equals_its_step_by_step_statement():
     cost, history, final = _gaps_step_by_step(episode, scale)
     gaps = published.Gaps(7, None)
     outcome = gaps.run(episode)
-    assert outcome.cost == pytest.approx(cost, rel=1e-9)
+    assert cost_of(episode, outcome) == pytest.approx(cost, rel=1e-9)
     np.testing.assert_allclose(outcome.trust, history[plant.trace_times(400)], rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(gaps.final, final, rtol=1e-8, atol=1e-12)
     assert np.ptp(final) > 0  # the trusts moved: the check is not of the starting point
@@ -213,7 +218,7 @@ def test_baps_equals_exp3_over_batches_step_by_step():
         arms_played.append(arm)
         x = p.A @ x + p.B @ u + episode.w[t]
     outcome = published.Baps(7, None).run(episode)
-    assert outcome.cost == pytest.approx(cost + x @ p.P @ x, rel=1e-9)
+    assert cost_of(episode, outcome) == pytest.approx(cost + x @ p.P @ x, rel=1e-9)
     np.testing.assert_array_equal(outcome.horizon, np.array(arms_played)[plant.trace_times(T)])
     assert len(set(arms_played)) > 1
 
@@ -234,7 +239,7 @@ def test_self_tuning_lambda_equals_its_follow_the_leader_sums():
         lam[t] = np.clip(num / den, 0, 1)
     outcome = published.SelfTuningLambda(K, None).run(episode)
     _, _, cost = plant.closed_loop(episode, plant.feedforward(episode, episode.what * lam[:, None, None]))
-    assert outcome.cost == pytest.approx(cost, rel=1e-10)
+    assert cost_of(episode, outcome) == pytest.approx(cost, rel=1e-10)
     np.testing.assert_allclose(outcome.trust[:, 0], lam[plant.trace_times(T)], rtol=1e-10)
     assert 0 < lam[10:].min() < 1
 
@@ -242,7 +247,7 @@ def test_self_tuning_lambda_equals_its_follow_the_leader_sums():
 def test_oracle_statistics_is_the_full_horizon_without_error():
     _, episode = _episode(500, eps=0.0)
     oracle = own.OracleStatistics(7, _context(0.0)).run(episode)
-    assert oracle.cost == pytest.approx(episode.fixed_cost(7), rel=1e-12)
+    assert cost_of(episode, oracle) == pytest.approx(episode.fixed_cost(7), rel=1e-12)
     with pytest.raises(ValueError, match="second moments"):
         own.OracleStatistics(7, None)
 
@@ -276,9 +281,9 @@ def test_controllers_keep_what_they_learned_between_episodes():
     for name in ("least-squares", "gaps", "self-tuning-lambda", "plugin-horizon", "baps"):
         controller = make(name, 7, None)
         first, second = controller.run(episode), controller.run(episode)
-        assert first.cost != second.cost, name
+        assert cost_of(episode, first) != cost_of(episode, second), name
         fresh = make(name, 7, None).run(episode)
-        assert fresh.cost == first.cost, name
+        assert cost_of(episode, fresh) == cost_of(episode, first), name
 
 
 def test_names_are_checked():

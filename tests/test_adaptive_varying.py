@@ -64,7 +64,7 @@ def test_on_the_gaps_benchmark_the_window_controllers_are_adaptive_s(name):
     for system, episode, window_episode in _benchmark(T, K, episodes=2):  # the second episode starts from what was learned
         expected = ti.run(episode)
         x, u, _ = tv.run(window_episode)
-        assert ls.trajectory_cost(system, x, u) == pytest.approx(expected.cost, rel=1e-10)
+        assert ls.trajectory_cost(system, x, u) == pytest.approx(pl.trajectory_cost(episode.plant, expected.x, expected.u), rel=1e-10)
         np.testing.assert_allclose(u, expected.u, atol=1e-9)
     if name == "gaps":
         np.testing.assert_allclose(tv.final, ti.final, atol=1e-12)

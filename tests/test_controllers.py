@@ -35,8 +35,8 @@ class HalfTrust:
 
     def run(self, episode, played):
         times = plant.trace_times(episode.T)
-        _, u, cost = plant.closed_loop(episode, plant.feedforward(episode, 0.5 * episode.what))
-        return plant.Outcome(cost, u, np.full(times.size, np.nan), np.full((times.size, episode.K), 0.5))
+        x, u, _ = plant.closed_loop(episode, plant.feedforward(episode, 0.5 * episode.what))
+        return plant.Outcome(x, u, np.full(times.size, np.nan), np.full((times.size, episode.K), 0.5))
 '''
 
 
