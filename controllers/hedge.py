@@ -85,6 +85,7 @@ step's losses: the rule then trades regret against compute.
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from numba import njit
 
 from controllers import plant as plant_module
@@ -307,11 +308,19 @@ def compute_seconds(folder, column="seconds_per_step"):
     (``column``: the wall time, or ``cpu_seconds_per_step``, the process's CPU time).
 
     The seconds are measured once per system, backend and horizon (at one error level), so every
-    error level's row carries the same value; a table where they differ is refused (ValueError). A
+    error level's row carries the same value; a table where they differ, or where one is not a
+    finite number > 0, is refused (ValueError naming COMPUTE_SECONDS, the file and the way out). A
     missing or damaged table exits with status 2 and one line naming it (``harness.store.read_table``).
     """
     path = Path(folder) / "results.csv"
     table = store.read_table(path, ["system", "backend", "horizon", column], "run_compute_front.py")
+    values = pd.to_numeric(table[column], errors="coerce").to_numpy(float)
+    bad = np.flatnonzero(~(np.isfinite(values) & (values > 0)))
+    if bad.size:
+        row = table.iloc[bad[0]]
+        raise ValueError(f"COMPUTE_SECONDS: {path} gives {column} {row[column]} for system {row['system']!r}, "
+                         f"backend {row['backend']!r}, horizon {row['horizon']}, not a finite number of seconds > 0; "
+                         f"remake it with `python run_compute_front.py <its settings> --out_dir={folder} --fresh=True`")
     seconds = table.groupby(["system", "backend", "horizon"])[column]
     if (seconds.nunique() > 1).any():
         raise ValueError(f"{path}: {column} differs between the rows of one system, backend and horizon")

@@ -1,5 +1,6 @@
 """Compute as a cost: the Pareto front against a brute-force slow path, k* and k*_1%, the scripts."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 import experiment
 import mpc
-from harness import config
+from harness import config, store
 from metrics import compute_front as cf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -207,3 +208,26 @@ def test_hedge_with_a_compute_price_reads_the_seconds_and_moves_to_cheaper_horiz
     unknown = subprocess.run(run[:-2] + ["--controllers=fixed", "--compute_price=1", f"--out_dir={tmp_path / 'no'}"],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert unknown.returncode == 2 and "--compute_price: unknown setting" in unknown.stderr  # hedge's own, only with it
+
+
+def _seconds_folder(folder, seconds):
+    """A finished run_compute_front.py folder of the paper's system and the riccati backend: ``seconds``
+    (horizon -> seconds per step, at one error level), written with the harness's own functions."""
+    folder.mkdir(parents=True, exist_ok=True)
+    table = pd.DataFrame({"system": "ltv", "backend": "riccati", "horizon": list(seconds),
+                          "seconds_per_step": list(seconds.values())})
+    store.write_table(table, folder / "results.csv")
+    at = store.now()
+    store.write_settings(folder, "run_compute_front.py", {"OUT_DIR": str(folder)}, at, at,
+                         results={"rows": len(table), "files": {"results.csv": store.file_digest(folder / "results.csv")}},
+                         tables={"results.csv": store.table_record({"horizon": tuple(seconds)})})
+
+
+@pytest.mark.parametrize("bad", [np.nan, -1e-4, 0.0, np.inf])
+def test_seconds_per_step_that_are_not_finite_and_positive_are_refused_naming_the_setting_and_file(tmp_path, bad):
+    _seconds_folder(tmp_path / "cf", {1: 1e-4, 3: bad})
+    with pytest.raises(ValueError, match=rf"^COMPUTE_SECONDS: {re.escape(str(tmp_path / 'cf' / 'results.csv'))} gives "
+                                         rf"seconds_per_step {bad} for system 'ltv', backend 'riccati', horizon 3, not a finite number of "
+                                         r"seconds > 0; remake it with `python run_compute_front.py .* --fresh=True`$"):
+        cf.load_seconds(tmp_path / "cf")
+
