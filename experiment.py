@@ -15,6 +15,7 @@ import inspect
 import json
 import math
 
+import controllers
 import ltv_system
 import mpc
 import predictions
@@ -214,8 +215,6 @@ def plug_in_parameters(s):
         added.update(own)
         what += f" or PREDICTIONS {s['PREDICTIONS']}"
     if "CONTROLLERS" in s:  # a controller's own settings (hedge's compute price), only when it is named
-        import controllers
-
         declared = []  # the PARAMETERS read so far: a subclass's inherited ones are the same settings
         for name in dict.fromkeys(s["CONTROLLERS"]):
             try:
@@ -322,8 +321,22 @@ def prediction_axes(s):
 
 
 def prediction_inputs(s):
-    """The settings that name files or folders the predictor reads (part of a study's fingerprint)."""
+    """The settings that name files or folders the predictor reads (its ``inputs``; :func:`run_inputs` takes them)."""
     return tuple(getattr(predictor(s), "inputs", ()))
+
+
+def run_inputs(s):
+    """The settings that name the files and finished folders a run reads: its sweep's ``inputs``, whose fingerprints
+    are part of its own (``harness.sweeps.Sweep``).
+
+    The one place they are collected, for every sweep: the ``inputs`` of the settings' predictor
+    (PREDICTIONS) and of the class of each controller of CONTROLLERS, each once; a setting set to
+    "" (not used) is none. Where the scripts' path-valued settings are classified: tests/test_fingerprints.py.
+    """
+    names = list(prediction_inputs(s)) if "PREDICTIONS" in s else []
+    for name in dict.fromkeys(s.get("CONTROLLERS", ())):
+        names += getattr(controllers.find(name), "inputs", ())
+    return tuple(name for name in dict.fromkeys(names) if s[name] != "")
 
 
 def prediction_kept(s):

@@ -420,7 +420,7 @@ def main(argv=None):
     slow = seconds >= _PARALLEL_SECONDS  # WORKERS = 0: a worker per core
     with parallel.connect(s, experiment.plug_ins) as cluster, sweeps.open_sweep(
             __file__, s, chunks, extra=experiment.prediction_kept(system_settings(s)), tables=tables(s),
-            inputs=experiment.prediction_inputs(system_settings(s))) as sweep:
+            inputs=experiment.run_inputs(system_settings(s))) as sweep:
         if sweep.pending() and (s["SCHEDULER"] or parallel.local_workers(s, len(sweep.pending()), slow) > 1):
             keep_predictions(s)
         cluster.run(sweep, compute, chunks, desc="chunks", slow=slow, bar=True)

@@ -119,7 +119,8 @@ def main(argv=None):
     s = config.configure(globals(), argv, validate, experiment.system_defaults, experiment.plug_in_parameters)
     started = store.now()
     chunks = {f"T_{T:04d}_horizon_{k:04d}": (T, k) for T in s["EPISODE_LENGTHS"] for k in range(1, T + 1)}
-    with sweeps.open_sweep(__file__, s, chunks, extra=("k_star.csv",), tables=tables(s)) as sweep:
+    with sweeps.open_sweep(__file__, s, chunks, extra=("k_star.csv",), tables=tables(s),
+                           inputs=experiment.run_inputs(s)) as sweep:
         pending = sweep.pending()
         # A horizon's sweep takes about k steps of all its episodes: the bar counts those, so its ETA holds.
         with tqdm(total=sum(k for T, k in map(chunks.get, pending)), desc="horizons", unit="sweep step") as bar:

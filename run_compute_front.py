@@ -267,7 +267,7 @@ def main(argv=None):
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}
     axes = tuple(experiment.prediction_axes(s))
     with sweeps.open_sweep(__file__, s, chunks, extra=("k_star.csv",), tables=tables(s),
-                           inputs=experiment.prediction_inputs(s)) as sweep:
+                           inputs=experiment.run_inputs(s)) as sweep:
         for key in sweep.pending():
             print(f"horizon {chunks[key]}", flush=True)
             sweep.save(key, horizon_chunk(s, chunks[key]))

@@ -126,7 +126,7 @@ def main(argv=None):
     chunks = {f"T_{T:04d}_ratio_{ratio!r}": (T, ratio) for T in lengths for ratio in s["HORIZON_RATIOS"]}
     per_T = predictions.batch_size(experiment.prediction_axes(s), s["NOISE_SEEDS"])
     with parallel.connect(s, experiment.plug_ins) as cluster, sweeps.open_sweep(
-            __file__, s, chunks, tables=tables(s), inputs=experiment.prediction_inputs(s)) as sweep:
+            __file__, s, chunks, tables=tables(s), inputs=experiment.run_inputs(s)) as sweep:
         cluster.run(sweep, length_chunk, chunks, solves={key: per_T * T for key, (T, _) in chunks.items()},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati",
                     bar=s["BACKEND"] != "riccati" or s["TERMINAL_COST"] == "dare")  # a DARE per window: seconds

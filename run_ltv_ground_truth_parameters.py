@@ -71,7 +71,8 @@ def main(argv=None):
     started = store.now()
     chunks = {f"system_seed_{seed}": seed for seed in s["SYSTEM_SEEDS"]}
     with parallel.connect(s, experiment.system_module) as cluster, sweeps.open_sweep(
-            __file__, s, chunks, tables={"results.csv": store.table_record({"system_seed": s["SYSTEM_SEEDS"]})}) as sweep:
+            __file__, s, chunks, tables={"results.csv": store.table_record({"system_seed": s["SYSTEM_SEEDS"]})},
+            inputs=experiment.run_inputs(s)) as sweep:
         cluster.run(sweep, seed_chunk, chunks, desc="OPT solves", slow=False)  # one Riccati solve a chunk
         table = sweep.finish()
     print(table.to_string(index=False))

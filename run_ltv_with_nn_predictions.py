@@ -135,7 +135,7 @@ def main(argv=None):
     started = store.now()
     chunks = {f"horizon_{k:04d}": k for k in s["HORIZONS"]}
     with sweeps.open_sweep(__file__, s, chunks, extra=("training.csv", "checkpoints/step_*.pt"),
-                           tables=tables(s)) as sweep:
+                           tables=tables(s), inputs=experiment.run_inputs(s)) as sweep:
         pending = sweep.pending()
         if pending:
             system = ltv_system.make_system(s["EPISODE_LENGTH"], s["SYSTEM_SEED"], s["VARIANT"])

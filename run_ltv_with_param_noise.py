@@ -104,7 +104,7 @@ def main(argv=None):
     n_episodes = predictions.batch_size(experiment.prediction_axes(s), s["SEEDS"])
     with parallel.connect(s, experiment.plug_ins) as cluster, sweeps.open_sweep(
             __file__, s, chunks, extra=experiment.prediction_kept(s), tables=tables(s),
-            inputs=experiment.prediction_inputs(s)) as sweep:
+            inputs=experiment.run_inputs(s)) as sweep:
         cluster.run(sweep, horizon_chunk, chunks, solves={key: n_episodes * s["EPISODE_LENGTH"] for key in chunks},
                     desc=f"{s['BACKEND']} solves", slow=s["BACKEND"] != "riccati",
                     bar=s["BACKEND"] != "riccati" or s["TERMINAL_COST"] == "dare")  # a DARE per window: seconds

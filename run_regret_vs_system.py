@@ -128,7 +128,8 @@ def main(argv=None):
     started = store.now()
     chunks = {f"value_{i:03d}": value for i, value in enumerate(s["VALUES"])}
     per_value = len(s["NOISE_TYPES"]) * len(s["NOISE_STRENGTHS"]) * len(s["SEEDS"]) * len(s["HORIZONS"])
-    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s)) as sweep:
+    with parallel.connect(s) as cluster, sweeps.open_sweep(__file__, s, chunks, tables=tables(s),
+                                                           inputs=experiment.run_inputs(s)) as sweep:
         cluster.run(sweep, value_chunk, chunks, solves={key: per_value * s["EPISODE_LENGTH"] for key in chunks},
                     desc="solves", slow=SYSTEMS[s["SWEPT"]][1] != "batched")
         table = sweep.finish()

@@ -38,6 +38,11 @@ A controller is a class with, ``context`` a :class:`Context`::
                                (``windows.Episode.gains``, ``published``)
     READS_LAWS                 optional, windows: True if it reads the affine laws the others applied
                                (``windows.Outcome.law``, hedge)
+    PARAMETERS                 optional: its own settings, name -> default (the script takes them as
+                               --name=value when it is named in CONTROLLERS)
+    inputs                     optional: the names of its settings that name files or finished folders
+                               it reads ("": not used); their fingerprints are part of the study's
+                               (``experiment.run_inputs``: hedge's COMPUTE_SECONDS)
 
 The built-in ones are ``builtin``'s (one method per kind they run). A controller never draws
 predictions itself: it reads them from its episode, which the kind's bench built from

@@ -339,6 +339,7 @@ class Hedge(ByKind):
         "COMPUTE_SECONDS": "",  # run_compute_front.py's folder: the seconds per step of every horizon
         "COMPUTE_BACKEND": "",  # whose seconds are the price's ("": the run's own backend)
     }
+    inputs = ("COMPUTE_SECONDS",)  # the settings that name folders it reads: the study's fingerprint holds theirs
 
     @classmethod
     def uses(cls, context):

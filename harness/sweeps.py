@@ -52,7 +52,10 @@ class Sweep:
     ``chunks/`` is gone. ``sweep.complete`` is True when the folder
     already held the finished results of these settings and they pass the check (``pending()`` is
     then empty and :meth:`finish` returns the existing table); finished results that fail it are
-    refused with the command that recomputes them.
+    refused with the command that recomputes them. ``inputs``: the settings that name the files and
+    finished folders the run reads (the scripts' ``experiment.run_inputs``); their fingerprints
+    (:func:`harness.store.input_fingerprint`) are part of the sweep's with its settings, so partial or
+    finished results made from other inputs are refused in one line naming the setting.
     """
 
     def __init__(self, script, settings, keys, extra=(), tables=None, inputs=None):
@@ -65,7 +68,7 @@ class Sweep:
         self.chunks = self.out / "chunks"
         self.fingerprint = jsonable({k: v for k, v in settings.items() if k not in UNFINGERPRINTED})
         # The finished folders and files the sweep reads: setting -> the fingerprint of what it names.
-        self.inputs = {name: input_fingerprint(settings[name]) for name in inputs or ()}
+        self.inputs = {name: _fingerprint(name, settings[name]) for name in inputs or ()}
         identity = {"settings": self.fingerprint, "inputs": self.inputs} if self.inputs else self.fingerprint
         self.digest = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
         self.started = now()
@@ -263,6 +266,14 @@ class Sweep:
                   "or choose another --out_dir", file=sys.stderr)
             raise SystemExit(2) from None
         return False
+
+
+def _fingerprint(name, path):
+    """:func:`harness.store.input_fingerprint` of input setting ``name``: a ConfigError naming it if there is none."""
+    try:
+        return input_fingerprint(path)
+    except ConfigError as error:
+        raise ConfigError(f"{name}: {error}") from None
 
 
 def open_sweep(script, settings, keys, extra=(), tables=None, inputs=None):

@@ -20,7 +20,8 @@ constants after the overrides)::
                                      [*axes' lengths, len(seeds)]: an ``ltv_system.Predictions``, or for a
                                      system with a coefficient a :class:`NonlinearPredictions`
     inputs                           optional: the names of its settings that name files or folders it
-                                     reads; their checksums are part of the study's fingerprint
+                                     reads ("": not used); their checksums are part of the study's
+                                     fingerprint (``experiment.run_inputs``, as a controller's)
     fields(truth, k)                 optional, for a predictor that is not seeded: the predicted fields of
                                      every entry of its axes, ``{label: {"w": [T, k, n], ...}}`` (what
                                      ``predict`` is made of: ``from_fields``); run_export_predictions.py

@@ -37,12 +37,15 @@ a stale file) and the SHA-256 of its array. A file that fails the check is refit
 By default they are the study's own (FORECAST_CACHE_DIR "OUT_DIR/forecasts"), written once the
 run's sweep has opened the folder (its ``chunks/`` exists: a run refused before writes nothing),
 checksummed in its settings.json with its results and removed with them by ``--fresh=True``. A
-FORECAST_CACHE_DIR of one's own is a cache shared between studies, outside their fingerprints.
-FORECASTS_FROM names a finished study on the same weather whose own fitted forecasts are read first
-and never written (the studies of one week fit once, ``make building``): a file is used if its
-SHA-256 is the one that study's settings.json records and it passes the check above; the study's
-fingerprint holds that folder's. The predicted disturbances of every forecaster are mapped once per
-forecasts at the longest lookahead and kept for the process: every horizon cuts them.
+FORECAST_CACHE_DIR of one's own is a cache shared between studies, deliberately outside their
+fingerprints: a file there is used only if it passes the check of its key above, so what the
+cache holds changes how long a run fits, never what it computes. FORECASTS_FROM names a finished
+study on the same weather whose own fitted forecasts are read first and never written (the
+studies of one week fit once, ``make building``): a file is used if its SHA-256 is the one that
+study's settings.json records and it passes the check above. It is an input (the predictor's
+``inputs``): the study's fingerprint holds that folder's. The predicted disturbances of every
+forecaster are mapped once per forecasts at the longest lookahead and kept for the process: every
+horizon cuts them.
 """
 
 import functools
@@ -345,6 +348,8 @@ class WeatherPredictor:
         # first, never written (module docstring; its fingerprint is part of this study's); "": none
     }
     seeded = False
+    inputs = ("FORECASTS_FROM",)  # the settings that name folders it reads (FORECASTS_FROM "": none); the study's
+    # fingerprint holds theirs (experiment.run_inputs). FORECAST_CACHE_DIR is not one: a cache outside it
 
     def __init__(self, s):
         self.names = s["FORECASTERS"]
@@ -365,7 +370,6 @@ class WeatherPredictor:
         self.axes = {"forecaster": tuple(self.names)}
         folder = s.get("FORECASTS_FROM", "")
         self.sources = (Source(folder),) if folder else ()
-        self.inputs = ("FORECASTS_FROM",) if folder else ()  # its fingerprint is part of the study's
         self._mapped = {}  # (forecasts' key, disturbance map) -> predicted w [T, lookahead, n], in this process
 
     @staticmethod

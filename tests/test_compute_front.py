@@ -231,3 +231,39 @@ def test_seconds_per_step_that_are_not_finite_and_positive_are_refused_naming_th
                                          r"seconds > 0; remake it with `python run_compute_front.py .* --fresh=True`$"):
         cf.load_seconds(tmp_path / "cf")
 
+
+def test_a_hedge_run_priced_by_a_compute_folder_is_stale_once_the_folder_is_remade(tmp_path, capsys, monkeypatch):
+    """COMPUTE_SECONDS is an input: results, partial or finished, of a folder whose seconds were remade since are
+    refused in one line (exit 2), never reported complete nor resumed with the new seconds."""
+    import run_adaptive_horizon
+
+    seconds = tmp_path / "cf"
+    _seconds_folder(seconds, {1: 1e-4, 3: 2e-4})
+    argv = ["--system=ltv", "--terminal_cost=myopic", "--noise_model=iid", "--noise_strengths=0.5,1.0",
+            "--horizons=1,3", "--episode_length=12", "--seeds=200", "--system_seed=100", "--controllers=fixed,hedge",
+            "--compute_price=1", f"--compute_seconds={seconds}"]
+
+    def refused(out):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as stop:
+            run_adaptive_horizon.main([*argv, f"--out_dir={out}"])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1, err
+        return err
+
+    chunk = run_adaptive_horizon.chunk
+
+    def stop_at_the_second(s, *key):
+        if key[1] == 1.0:
+            raise KeyboardInterrupt
+        return chunk(s, *key)
+
+    monkeypatch.setattr(run_adaptive_horizon, "chunk", stop_at_the_second)
+    with pytest.raises(SystemExit):
+        run_adaptive_horizon.main([*argv, f"--out_dir={tmp_path / 'partial'}"])
+    monkeypatch.setattr(run_adaptive_horizon, "chunk", chunk)
+    run_adaptive_horizon.main([*argv, f"--out_dir={tmp_path / 'finished'}"])
+    _seconds_folder(seconds, {1: 1e-4, 3: 1e-3})  # remade with other seconds
+    assert (f"holds partial results made from other inputs (COMPUTE_SECONDS {seconds} changed since)"
+            in refused(tmp_path / "partial"))
+    assert f"holds results made from other inputs (COMPUTE_SECONDS {seconds} changed since)" in refused(tmp_path / "finished")
