@@ -1,5 +1,6 @@
 """Compute as a cost: the Pareto front against a brute-force slow path, k* and k*_1%, the scripts."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 import experiment
 import mpc
-from harness import config
+from harness import config, store
 from metrics import compute_front as cf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -207,3 +208,62 @@ def test_hedge_with_a_compute_price_reads_the_seconds_and_moves_to_cheaper_horiz
     unknown = subprocess.run(run[:-2] + ["--controllers=fixed", "--compute_price=1", f"--out_dir={tmp_path / 'no'}"],
                              cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert unknown.returncode == 2 and "--compute_price: unknown setting" in unknown.stderr  # hedge's own, only with it
+
+
+def _seconds_folder(folder, seconds):
+    """A finished run_compute_front.py folder of the paper's system and the riccati backend: ``seconds``
+    (horizon -> seconds per step, at one error level), written with the harness's own functions."""
+    folder.mkdir(parents=True, exist_ok=True)
+    table = pd.DataFrame({"system": "ltv", "backend": "riccati", "horizon": list(seconds),
+                          "seconds_per_step": list(seconds.values())})
+    store.write_table(table, folder / "results.csv")
+    at = store.now()
+    store.write_settings(folder, "run_compute_front.py", {"OUT_DIR": str(folder)}, at, at,
+                         results={"rows": len(table), "files": {"results.csv": store.file_digest(folder / "results.csv")}},
+                         tables={"results.csv": store.table_record({"horizon": tuple(seconds)})})
+
+
+@pytest.mark.parametrize("bad", [np.nan, -1e-4, 0.0, np.inf])
+def test_seconds_per_step_that_are_not_finite_and_positive_are_refused_naming_the_setting_and_file(tmp_path, bad):
+    _seconds_folder(tmp_path / "cf", {1: 1e-4, 3: bad})
+    with pytest.raises(ValueError, match=rf"^COMPUTE_SECONDS: {re.escape(str(tmp_path / 'cf' / 'results.csv'))} gives "
+                                         rf"seconds_per_step {bad} for system 'ltv', backend 'riccati', horizon 3, not a finite number of "
+                                         r"seconds > 0; remake it with `python run_compute_front.py .* --fresh=True`$"):
+        cf.load_seconds(tmp_path / "cf")
+
+
+def test_a_hedge_run_priced_by_a_compute_folder_is_stale_once_the_folder_is_remade(tmp_path, capsys, monkeypatch):
+    """COMPUTE_SECONDS is an input: results, partial or finished, of a folder whose seconds were remade since are
+    refused in one line (exit 2), never reported complete nor resumed with the new seconds."""
+    import run_adaptive_horizon
+
+    seconds = tmp_path / "cf"
+    _seconds_folder(seconds, {1: 1e-4, 3: 2e-4})
+    argv = ["--system=ltv", "--terminal_cost=myopic", "--noise_model=iid", "--noise_strengths=0.5,1.0",
+            "--horizons=1,3", "--episode_length=12", "--seeds=200", "--system_seed=100", "--controllers=fixed,hedge",
+            "--compute_price=1", f"--compute_seconds={seconds}"]
+
+    def refused(out):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as stop:
+            run_adaptive_horizon.main([*argv, f"--out_dir={out}"])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1, err
+        return err
+
+    chunk = run_adaptive_horizon.chunk
+
+    def stop_at_the_second(s, *key):
+        if key[1] == 1.0:
+            raise KeyboardInterrupt
+        return chunk(s, *key)
+
+    monkeypatch.setattr(run_adaptive_horizon, "chunk", stop_at_the_second)
+    with pytest.raises(SystemExit):
+        run_adaptive_horizon.main([*argv, f"--out_dir={tmp_path / 'partial'}"])
+    monkeypatch.setattr(run_adaptive_horizon, "chunk", chunk)
+    run_adaptive_horizon.main([*argv, f"--out_dir={tmp_path / 'finished'}"])
+    _seconds_folder(seconds, {1: 1e-4, 3: 1e-3})  # remade with other seconds
+    assert (f"holds partial results made from other inputs (COMPUTE_SECONDS {seconds} changed since)"
+            in refused(tmp_path / "partial"))
+    assert f"holds results made from other inputs (COMPUTE_SECONDS {seconds} changed since)" in refused(tmp_path / "finished")
