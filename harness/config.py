@@ -9,7 +9,7 @@ collects them and applies overrides given as ``--name=value``:
 - the type must match the constant's: an int may stand for a float, a scalar given for a tuple
   constant becomes a 1-tuple, and a string constant takes the text as it is;
 - ``A..B`` (two integers) is the tuple of the integers from A to B, both included
-  (``--horizons=1..100``).
+  (``--horizons=1..100``), of at most MAX_RANGE entries (a longer one is refused before it is made).
 
 ``--preset=NAME`` stands for the overrides written in ``presets/NAME.txt`` (or in the file NAME, a
 path ending in ``.txt``), one ``--name=value`` a line, ``#`` starting a comment; a preset may name
@@ -32,6 +32,8 @@ from pathlib import Path
 
 PRESETS = Path(__file__).resolve().parents[1] / "presets"  # the presets of --preset=NAME
 _RANGE = re.compile(r"^\s*(-?\d+)\.\.(-?\d+)\s*$")  # A..B: the integers from A to B
+# Entries of a range A..B at most (as experiment.MAX_SEEDS): a longer one is a typo, refused before it is made.
+MAX_RANGE = 10**6
 
 
 class ConfigError(ValueError):
@@ -52,10 +54,19 @@ def _literal(text):
         return text  # a bare word is a string
 
 
-def _parse(text):
+def _parse(text, flag):
+    """The value of an override's ``text`` (module docstring); a range longer than MAX_RANGE is a ConfigError."""
     bounds = _RANGE.match(text)
     if bounds:
-        return tuple(range(int(bounds[1]), int(bounds[2]) + 1))
+        try:
+            first, last = int(bounds[1]), int(bounds[2])
+        except ValueError:  # more digits than Python reads as an int (sys.get_int_max_str_digits)
+            raise ConfigError(f"{flag}: a bound of the range {text.strip()[:60]}... has more digits than an integer "
+                              "may have") from None
+        if last - first + 1 > MAX_RANGE:
+            raise ConfigError(f"{flag}: the range {text.strip()[:60]} has more than the {MAX_RANGE:,} entries a range "
+                              "may have; give a shorter one")
+        return tuple(range(first, last + 1))
     value = _literal(text)
     if isinstance(value, str) and "," in text:
         value = tuple(_literal(item.strip()) for item in text.split(","))
@@ -86,7 +97,8 @@ def _coerce(name, value, default, text):
             return float(value)
         if isinstance(value, str) and value.lower() in ("inf", "-inf", "nan"):
             return float(value)
-    raise ConfigError(f"{flag}: expected {type(default).__name__}, got {text!r}")
+    hint = " (a range A..B takes two integers, written out)" if ".." in text else ""
+    raise ConfigError(f"{flag}: expected {type(default).__name__}, got {text!r}{hint}")
 
 
 def preset_path(name):
@@ -110,7 +122,13 @@ def expand_presets(argv, _open=()):
                               "or give the path of a .txt file")
         if str(path) in _open:
             raise ConfigError(f"--preset={name}: {path} names itself, through {', '.join(_open)}")
-        lines = [line.split("#", 1)[0].strip() for line in path.read_text().splitlines()]
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            why = " ".join(str(error).split())[:120]
+            raise ConfigError(f"--preset={name}: {path} is not a readable text file of --name=value lines "
+                              f"({type(error).__name__}: {why})") from None
+        lines = [line.split("#", 1)[0].strip() for line in text.splitlines()]
         expanded += expand_presets([line for line in lines if line], _open + (str(path),))
     return expanded
 
@@ -141,7 +159,8 @@ def _apply(defaults, overrides, also=""):
             raise ConfigError(f"--{key}{where}: unknown setting{also}; known: "
                               f"{', '.join(n.lower() for n in defaults)}")
         try:
-            settings[name] = _coerce(name, _parse(text), defaults[name], text)
+            value = text if isinstance(defaults[name], str) else _parse(text, f"--{key}")  # a string takes the text
+            settings[name] = _coerce(name, value, defaults[name], text)
         except ConfigError as error:
             raise ConfigError(f"{error}{where}") from None
         print(f"override: {name} = {settings[name]!r}{where}")

@@ -147,6 +147,35 @@ def test_a_bad_preset_is_named_in_the_refusal(tmp_path, lines, match):
         config.parse_overrides({"HORIZONS": (10,)}, [f"--preset={path}"])
 
 
+def test_a_binary_preset_file_is_one_line_naming_the_file_and_the_preset(tmp_path):
+    path = tmp_path / "binary.txt"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
+    with pytest.raises(config.ConfigError, match=rf"--preset={path}: {path} is not a readable text file of "
+                                                 r"--name=value lines \(UnicodeDecodeError: 'utf-8' codec"):
+        config.parse_overrides({"HORIZONS": (10,)}, [f"--preset={path}"])
+
+
+@pytest.mark.parametrize("in_preset", [False, True], ids=["command line", "preset"])
+@pytest.mark.parametrize("value, match", [
+    ("0..100000000000000000000", "--seeds: the range 0..100000000000000000000 has more than the 1,000,000 entries"),
+    ("0..1000000000", "--seeds: the range 0..1000000000 has more than the 1,000,000 entries a range may have"),
+    ("0..10**20", "--seeds: expected int, got '0..10**20' (a range A..B takes two integers, written out)"),
+    ("0.." + "9" * 5000, "--seeds: a bound of the range 0..999"),
+])
+def test_a_range_too_long_or_not_of_integers_is_one_line_before_it_is_made(tmp_path, capsys, in_preset, value, match):
+    argv = [f"--seeds={value}"]
+    if in_preset:
+        (tmp_path / "p.txt").write_text(argv[0] + "\n")
+        argv = [f"--preset={tmp_path / 'p.txt'}"]
+    err = _refusal(capsys, lambda: config.configure({"SEEDS": (0,)}, argv))
+    assert match in err and len(err) < 300, err
+    assert err.endswith(f" (in {tmp_path / 'p.txt'})\n") == in_preset
+
+
+def test_a_string_setting_takes_a_range_like_text_as_it_is():
+    assert config.parse_overrides({"OUT_DIR": "x"}, ["--out_dir=a/0..99999999999"])["OUT_DIR"] == "a/0..99999999999"
+
+
 def test_an_unknown_preset_lists_the_presets():
     with pytest.raises(config.ConfigError, match=r"--preset=nope: .*nope.txt does not exist; the presets are .*paper_adaptive"):
         config.parse_overrides({"HORIZONS": (10,)}, ["--preset=nope"])
