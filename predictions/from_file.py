@@ -12,17 +12,31 @@ is read with ``allow_pickle=False``, checked against the system's shapes before 
 (``predictions.from_fields``), and its SHA-256 is part of the study's fingerprint: a changed file
 makes the study's folder stale.
 
+:func:`read` refuses, in one line naming the file (and the field), what is not a regular file (a
+directory, a FIFO, a device: refused before it is opened), a ``.npy`` of one array, and a field
+whose ``.npy`` header (read before its data) gives anything but numbers (Python objects are never
+unpickled) or more bytes than the machine's memory. :func:`check_fields` is the same check of
+fields about to be written (run_export_predictions.py).
+
 Predictions equal the file's values up to rounding (they are held as the truth plus the
 difference, ``ltv_system.Predictions``), with the Q, R and terminal-Q diagonals clipped below at
 ``ltv_system.CLIP_MIN``.
 """
 
+import os
+import stat
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 import predictions
+from harness import budget
+
+_NPY_MAGIC = b"\x93NUMPY"  # the first bytes of a .npy file (numpy.lib.format)
+_HEADERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
 
 
 def write(path, **fields):
@@ -30,21 +44,95 @@ def write(path, **fields):
     np.savez(path, **{name: np.asarray(value, dtype=float) for name, value in fields.items()})
 
 
+def _check_field(where, name, dtype, shape, memory):
+    """What a field of a predictions file must be, from its dtype and shape alone: numbers, of at most ``memory``
+    bytes; or a ValueError naming ``where`` and the field. Returns its bytes."""
+    if dtype.kind not in "fiu":
+        why = ": a predictions file is read without unpickling" if dtype.hasobject else ""
+        raise ValueError(f"{where}: field {name!r} holds {'Python objects' if dtype.hasobject else dtype}, not "
+                         f"numbers{why}")
+    nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if nbytes > memory:
+        raise ValueError(f"{where}: field {name!r} is an array of shape {tuple(shape)} ({nbytes / 2**30:,.1f} GiB), "
+                         f"more than the {memory / 2**30:,.1f} GiB of memory of this machine")
+    return nbytes
+
+
+def check_fields(fields, where):
+    """What :func:`read` refuses of predicted ``fields`` (name -> array) about to be written as a predictions file:
+    a ValueError naming ``where`` and the field. The fields are then checked against the system by
+    ``predictions.from_fields``, as a file read back is."""
+    if not isinstance(fields, dict) or not fields:
+        raise ValueError(f"{where}: gives no predicted field (a dict of field name -> [T, K, ...]), got "
+                         f"{type(fields).__name__} {str(fields)[:60]}")
+    for name, value in fields.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{where}: the field name {name!r} is not a string (a field of the data: w, A, ...)")
+        try:
+            value = np.asarray(value)
+        except ValueError as error:  # a ragged sequence, say
+            raise ValueError(f"{where}: field {name!r} is not an array ({' '.join(str(error).split())[:100]})") from None
+        _check_field(where, name, value.dtype, value.shape, budget.machine_memory())
+
+
+def _kind(path):
+    """What ``path`` is if it is not a regular file (a directory, a FIFO, ...), or None; found without opening it."""
+    mode = os.stat(path).st_mode
+    return None if stat.S_ISREG(mode) else next((what for test, what in _KINDS if test(mode)), "a special file")
+
+
+def _headers(path):
+    """``(field, (shape, fortran order, dtype) or None)`` of each member of the .npz ``path``, from its .npy header
+    alone (None: not a .npy of format 1.0 or 2.0)."""
+    out = []
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            with archive.open(info) as member:
+                magic, version = member.read(len(_NPY_MAGIC)), tuple(member.read(2))
+                header = _HEADERS[version](member) if magic == _NPY_MAGIC and version in _HEADERS else None
+            out.append((info.filename.removesuffix(".npy"), header))
+    return out
+
+
+def _unreadable(path, error):
+    why = " ".join(str(error).split())[:120]
+    return ValueError(f"PREDICTIONS_FILE: {path} is not a .npz file of arrays ({type(error).__name__}: {why})")
+
+
 def read(path):
     """The fields of the predictions file ``path``: or a ValueError naming PREDICTIONS_FILE and what is off."""
     if not path:
         raise ValueError("PREDICTIONS_FILE: PREDICTIONS 'file' reads a .npz file of predicted fields: give "
                          "--predictions_file=PATH (see predictions/from_file.py)")
+    where = f"PREDICTIONS_FILE: {path}"
+    try:
+        kind = _kind(path)
+        if kind is None:
+            with open(path, "rb") as f:
+                npy = f.read(len(_NPY_MAGIC)) == _NPY_MAGIC
+            headers = () if npy else _headers(path)
+    except FileNotFoundError:
+        raise ValueError(f"{where} does not exist") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        raise _unreadable(path, error) from None
+    if kind is not None:
+        raise ValueError(f"{where} is {kind}, not a .npz file of predicted fields")
+    if npy:
+        raise ValueError(f"{where} is a .npy file of one array; a predictions file is a .npz of named fields "
+                         "(w, A, ...): predictions.from_file.write(path, w=...)")
+    memory, total = budget.machine_memory(), 0
+    for name, header in headers:
+        if header is None:
+            raise ValueError(f"{where}: member {name!r} is not an array (a .npy of format 1.0 or 2.0)")
+        shape, _, dtype = header
+        total += _check_field(where, name, dtype, shape, memory - total)
     try:
         with np.load(path, allow_pickle=False) as data:
             fields = {name: data[name] for name in data.files}
-    except FileNotFoundError:
-        raise ValueError(f"PREDICTIONS_FILE: {path} does not exist") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        why = " ".join(str(error).split())[:120]
-        raise ValueError(f"PREDICTIONS_FILE: {path} is not a .npz file of arrays ({type(error).__name__}: {why})") from None
+        raise _unreadable(path, error) from None
     if not fields:
-        raise ValueError(f"PREDICTIONS_FILE: {path} holds no field")
+        raise ValueError(f"{where} holds no field")
     return fields
 
 

@@ -1,6 +1,9 @@
 """Predictors as plug-ins: the noise models, a file of predictions, a forecaster and a predictor class of one's own."""
 
+import io
+import os
 import sys
+import zipfile
 
 import numpy as np
 import pandas as pd
@@ -141,6 +144,48 @@ def test_a_file_for_another_episode_length_is_refused_naming_the_field(tmp_path,
     err = _refused(capsys, run_ltv_with_param_noise.main,
                    [*TINY, "--predictions=file", f"--predictions_file={tmp_path / 'w.npz'}", f"--out_dir={tmp_path}/o"])
     assert "field 'w' has shape (50, 8, 2); this system and horizon need [20, >= 8, 2]" in err
+
+
+def _huge_member(path):
+    """A .npz whose member w claims, in its .npy header, an array of 437 TiB (and holds 64 bytes)."""
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (2**40, 60, 1)})
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("w.npy", header.getvalue() + bytes(64))
+
+
+def _npy_bytes(array):
+    out = io.BytesIO()
+    np.save(out, array)
+    return out.getvalue()
+
+
+def _text_member(path):
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("w.txt", "0.5")
+
+
+BAD_FILES = {  # name -> (what makes it at a path, what the one line says)
+    "fifo": (os.mkfifo, "is a FIFO, not a .npz file of predicted fields"),
+    "directory": (os.mkdir, "is a directory, not a .npz file of predicted fields"),
+    "npy": (lambda path: path.write_bytes(_npy_bytes(np.zeros((T, 8, 2)))),
+            "is a .npy file of one array; a predictions file is a .npz of named fields"),
+    "objects": (lambda path: np.savez(path, w=np.array([None, 1.0], dtype=object)),
+                "field 'w' holds Python objects, not numbers: a predictions file is read without unpickling"),
+    "huge": (_huge_member, "field 'w' is an array of shape (1099511627776, 60, 1) (491,520.0 GiB), more than the"),
+    "text": (_text_member, "member 'w.txt' is not an array"),
+}
+
+
+@pytest.mark.parametrize("bad", BAD_FILES)
+def test_a_predictions_file_that_is_no_npz_of_numbers_is_one_line_before_it_is_read(tmp_path, capsys, bad):
+    make, match = BAD_FILES[bad]
+    path = tmp_path / "p.npz"
+    make(path)
+    err = _refused(capsys, run_ltv_with_param_noise.main,
+                   [*TINY, "--predictions=file", f"--predictions_file={path}", f"--out_dir={tmp_path}/o"])
+    assert f"error: PREDICTIONS_FILE: {path}" in err and match in err, err
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_forecaster_of_ones_own_in_another_folder_and_its_file_give_the_same_grid(tmp_path, monkeypatch):
