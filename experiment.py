@@ -18,7 +18,7 @@ import math
 import ltv_system
 import mpc
 import predictions
-from predictions import noise_models
+from predictions import from_file, noise_models
 import systems
 from harness import budget, config, parallel, store
 
@@ -370,6 +370,33 @@ def predict_entry(s, system, k, seeds, i):
         return predictions.take(predictions.stack([one], len(seeds)), (0,), shape)
     lengths = tuple(len(values) for values in made.axes.values())
     return predictions.take(predict(s, system, k, seeds), _unravel(i, lengths), shape)
+
+
+def predictor_fields(s, system, k):
+    """The predicted fields of every entry of the settings' predictor at horizon ``k`` (its ``fields``), each checked
+    as ``--predictions=file`` reads a file of them back (``from_file.check_fields``, then ``predictions.from_fields``
+    against ``system`` at ``k``): a ConfigError naming the predictor, the entry and the field if not."""
+    name = s.get("PREDICTIONS", "noise")
+    known = truth(s, system)
+    try:
+        made = predictor(s).fields(known, k)
+    except config.ConfigError:
+        raise
+    except ValueError as error:  # a predictor refuses with a ValueError naming what is off
+        raise config.ConfigError(str(error)) from None
+    except Exception as error:
+        raise config.ConfigError(_predictor_failed(name, "fields", error)) from None
+    if not isinstance(made, dict) or not made:
+        raise config.ConfigError(f"PREDICTIONS {name!r}: fields gave {type(made).__name__}; expected a dict of "
+                                 "entries' labels to their predicted fields (predictions/__init__.py)")
+    for label, fields in made.items():
+        where = f"PREDICTIONS {name!r}" + ("" if label == name else f", entry {label!r}")
+        try:
+            from_file.check_fields(fields, where)
+            predictions.from_fields(known, k, fields, where)
+        except ValueError as error:
+            raise config.ConfigError(str(error)) from None
+    return made
 
 
 def _unravel(i, lengths):

@@ -6,7 +6,9 @@ episode of EPISODE_LENGTH steps. Read back with ``--predictions=file --predictio
 run gives the same numbers to the last bit as the predictor's own run (tests/test_building.py):
 the file holds the fields the predictions are made of. A predictor that draws errors per seed (the
 noise models) has no such fields and is refused; the weather, a file and forecasters of one's own
-have them.
+have them. Fields that ``--predictions=file`` would refuse read back at LOOKAHEAD (``from_file.read``'s
+checks, then ``predictions.from_fields``: ``experiment.predictor_fields``) are one line naming the
+predictor, the entry and the field, before anything is written.
 
     python run_export_predictions.py
     python run_export_predictions.py --start_day=180 --lookahead=48 --forecasters=persistence,sarimax --out_dir=/tmp/july
@@ -23,6 +25,7 @@ files' checksums.
 
 from harness import signals  # noqa: F401, I001 (first: from here on Ctrl-C ends the script in one line)
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -82,9 +85,13 @@ def main(argv=None):
     started = store.now()
     out = Path(s["OUT_DIR"])
     sys_s = system_settings(s)
+    system = experiment.make_system(sys_s, s["EPISODE_LENGTH"])
+    try:  # before anything is written: what --predictions=file would refuse of them
+        fields = experiment.predictor_fields(sys_s, system, s["LOOKAHEAD"])
+    except config.ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
     with lock.lock_folder(__file__, out):
-        system = experiment.make_system(sys_s, s["EPISODE_LENGTH"])
-        fields = experiment.predictor(sys_s).fields(experiment.truth(sys_s, system), s["LOOKAHEAD"])
         (axis,) = experiment.prediction_axes(sys_s)  # the predictors with fields have one axis: their entries
         rows, files = [], {}
         for label, predicted in fields.items():

@@ -188,6 +188,45 @@ def test_a_predictions_file_that_is_no_npz_of_numbers_is_one_line_before_it_is_r
     assert not (tmp_path / "o").exists()
 
 
+def _nan_inside(system, k):
+    w = np.zeros((system.T, k, system.layout.n))
+    w[3, 1] = np.nan
+    return {"w": w}
+
+
+def _raises(system, k):
+    raise RuntimeError("no forecast today")
+
+
+BAD_FORECASTERS = {  # name -> (the forecaster, what the one line says after its name)
+    "none": (lambda system, k: {"w": None}, "field 'w' holds Python objects, not numbers"),
+    "nan": (_nan_inside, "field 'w' is not finite inside the episode"),
+    "shape": (lambda system, k: {"w": np.zeros((system.T, k))}, "field 'w' has shape (20, 5); this system and "
+                                                                 "horizon need [20, >= 5, 2]"),
+    "short": (lambda system, k: {"w": np.zeros((system.T, k - 1, 2))}, "field 'w' has shape (20, 4, 2)"),
+    "unknown": (lambda system, k: {"v": np.zeros((system.T, k, 2))}, "v are not fields of the data"),
+    "ragged": (lambda system, k: {"w": [[0.0], [0.0, 1.0]]}, "field 'w' is not an array"),
+    "empty": (lambda system, k: {}, "gives no predicted field"),
+    "raises": (_raises, "fields raised RuntimeError: no forecast today"),
+}
+
+
+@pytest.mark.parametrize("bad", BAD_FORECASTERS)
+def test_a_forecaster_whose_fields_a_file_would_refuse_is_one_line_before_any_is_written(tmp_path, capsys,
+                                                                                       monkeypatch, bad):
+    import run_export_predictions
+
+    forecaster, match = BAD_FORECASTERS[bad]
+    module = type(sys)("bad_forecasters")
+    module.forecast = forecaster
+    monkeypatch.setitem(sys.modules, "bad_forecasters", module)
+    err = _refused(capsys, run_export_predictions.main, ["--system=ltv", "--episode_length=20", "--lookahead=5",
+                                                         "--predictions=bad_forecasters:forecast",
+                                                         f"--out_dir={tmp_path}/o"])
+    assert f"error: PREDICTIONS 'bad_forecasters:forecast': {match}" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_forecaster_of_ones_own_in_another_folder_and_its_file_give_the_same_grid(tmp_path, monkeypatch):
     """A forecaster module outside the repository, found from the current folder; its forecasts as a file."""
     (tmp_path / "my_forecasts.py").write_text(
