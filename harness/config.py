@@ -216,12 +216,15 @@ def configure(namespace, argv=None, validate=None, defaults=None, parameters=Non
 
 
 def check_folders(settings):
-    """Folder settings (names ending in ``_DIR`` or ``_DIRS``) not empty, with ``~`` expanded."""
+    """Folder settings (names ending in ``_DIR`` or ``_DIRS``) not empty, with ``~`` expanded.
+
+    A cache's folder (a name ending in ``_CACHE_DIR``) may be empty: no cache on disk.
+    """
     out = dict(settings)
     for name, value in settings.items():
         if name.endswith("_DIR") or name.endswith("_DIRS"):
             names = value if isinstance(value, tuple) else (value,)
-            if any(not folder.strip() for folder in names):
+            if any(not folder.strip() for folder in names) and not (name.endswith("_CACHE_DIR") and value == ""):
                 raise ConfigError(f"{name}: a folder name is empty; give --{name.lower()}=<folder>"
                                   + (" (several separated by commas, or () for none)" if isinstance(value, tuple)
                                      else ""))

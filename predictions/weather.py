@@ -37,7 +37,8 @@ a stale file) and the SHA-256 of its array. A file that fails the check is refit
 By default they are the study's own (FORECAST_CACHE_DIR "OUT_DIR/forecasts"), written once the
 run's sweep has opened the folder (its ``chunks/`` exists: a run refused before writes nothing),
 checksummed in its settings.json with its results and removed with them by ``--fresh=True``. A
-FORECAST_CACHE_DIR of one's own is a cache shared between studies, outside their fingerprints.
+FORECAST_CACHE_DIR of one's own is a cache shared between studies, outside their fingerprints; ""
+keeps the forecasts in memory only.
 FORECASTS_FROM names a finished study on the same weather whose own fitted forecasts are read first
 and never written (the studies of one week fit once, ``make building``): a file is used if its
 SHA-256 is the one that study's settings.json records and it passes the check above; the study's
@@ -332,6 +333,17 @@ def errors(weather, forecast):
     return np.sqrt(np.nanmean(e ** 2, axis=0)), np.nanmean(e, axis=0)
 
 
+def _check_folder(folder):
+    """A ValueError naming FORECAST_CACHE_DIR if ``folder``, or the first of its parents that exists, is not a folder."""
+    there = Path(folder)
+    while not there.exists() and there != there.parent:
+        there = there.parent
+    if there.exists() and not there.is_dir():
+        under = "" if there == Path(folder) else f" (of {folder})"
+        raise ValueError(f"FORECAST_CACHE_DIR: {there}{under} is a file, not a folder to keep the forecasts in; give "
+                         "a folder, or --forecast_cache_dir= to keep them in memory only")
+
+
 class WeatherPredictor:
     """Each forecaster of FORECASTERS, one entry of the batch (column ``forecaster``), for a system with weather."""
 
@@ -340,7 +352,8 @@ class WeatherPredictor:
         "HISTORY_DAYS": 14,  # days of weather before each day that the forecasters fit on (climatology: average)
         "MAX_LOOKAHEAD": 100,  # hours ahead every forecast is made for: the longest horizon
         "FORECAST_CACHE_DIR": "OUT_DIR/forecasts",  # where the fitted forecasts are kept: OUT_DIR/...: in the
-        # study's own folder, checked with its results; any other folder: a cache shared between studies
+        # study's own folder, checked with its results; any other folder: a cache shared between studies; "": in
+        # memory only
         "FORECASTS_FROM": "",  # a finished study's folder on the same weather whose own fitted forecasts are read
         # first, never written (module docstring; its fingerprint is part of this study's); "": none
     }
@@ -350,7 +363,8 @@ class WeatherPredictor:
         self.names = s["FORECASTERS"]
         unknown = [name for name in self.names if name not in FORECASTERS]
         if unknown or not self.names or len(set(self.names)) != len(self.names):
-            what = f"{', '.join(map(repr, unknown))} is not a forecaster" if unknown else f"{self.names!r} repeats one"
+            what = (f"{', '.join(map(repr, unknown))} is not a forecaster" if unknown else "must not be empty"
+                    if not self.names else f"{self.names!r} repeats one")
             raise ValueError(f"FORECASTERS: {what}; choose distinct ones of {', '.join(FORECASTERS)}")
         self.history, self.lookahead = s["HISTORY_DAYS"], s["MAX_LOOKAHEAD"]
         for name, value in (("HISTORY_DAYS", self.history), ("MAX_LOOKAHEAD", self.lookahead)):
@@ -362,6 +376,8 @@ class WeatherPredictor:
             self.cache_dir = folder or None  # "": kept in memory only
         else:
             self.cache_dir = str(Path(s["OUT_DIR"]) / folder[len(STUDY):]) if s.get("OUT_DIR") else None
+        if self.cache_dir is not None:
+            _check_folder(self.cache_dir)
         self.axes = {"forecaster": tuple(self.names)}
         folder = s.get("FORECASTS_FROM", "")
         self.sources = (Source(folder),) if folder else ()

@@ -322,6 +322,7 @@ def _refused(capsys, argv):
     (["--horizons=24,120"], "HORIZONS: horizon 120 h is past MAX_LOOKAHEAD = 100 h of the weather forecasts"),
     (["--forecasters=persistence,tomorrow"], "FORECASTERS: 'tomorrow' is not a forecaster; choose distinct ones of "
                                              "perfect, persistence"),
+    (["--forecasters=()"], "FORECASTERS: must not be empty; choose distinct ones of perfect, persistence"),
     (["--u_max=2"], "BACKEND: the riccati backend solves the unbounded building only (U_MAX = inf)"),
     (["--forecasts_from=/nonexistent/week"], "FORECASTS_FROM: /nonexistent/week is not a finished study with "
                                              "forecasts"),
@@ -332,6 +333,24 @@ def test_bad_input_is_refused_in_one_line_before_any_work(tmp_path, capsys, argv
                             f"--forecast_cache_dir={tmp_path}/cache", f"--out_dir={out}"])
     assert match in err
     assert not out.exists() and not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("under", ["", "/sub"], ids=["the folder", "a parent"])
+def test_a_file_named_as_the_forecast_cache_folder_is_one_line_before_any_work(tmp_path, capsys, under):
+    (tmp_path / "file").write_text("not a folder")
+    err = _refused(capsys, ["--system=building", "--predictions=weather", "--seeds=200", "--forecasters=holt-winters",
+                            f"--forecast_cache_dir={tmp_path}/file{under}", f"--out_dir={tmp_path}/out"])
+    assert f"FORECAST_CACHE_DIR: {tmp_path}/file{f' (of {tmp_path}/file/sub)' if under else ''} is a file, not a " \
+           "folder to keep the forecasts in; give a folder, or --forecast_cache_dir= to keep them in memory only" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_empty_forecast_cache_folder_keeps_the_fitted_forecasts_in_memory_only(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    run_ltv_with_param_noise.main(["--system=building", "--predictions=weather", "--seeds=200", "--horizons=1,6",
+                                   "--episode_length=24", "--forecasters=holt-winters", "--forecast_cache_dir=",
+                                   "--out_dir=out"])
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["out", "results.csv", "settings.json", "trajectories.npz"]
 
 
 def test_a_system_without_weather_is_refused_by_the_weather_forecasts(tmp_path, capsys):
