@@ -58,6 +58,12 @@ SCHEDULER = ""  # address of a running Dask scheduler whose workers compute the 
 def validate(s):
     experiment.check_shared(s)
     experiment.check_system(s)
+    one = getattr(experiment.predictor(s), "episode_length", None)  # a predictor of one T (a file's) or of any
+    if one is not None and tuple(s["EPISODE_LENGTHS"]) != (one,):
+        raise config.ConfigError(f"PREDICTIONS: {s['PREDICTIONS']!r} predicts episodes of T = {one} steps only and "
+                                 f"EPISODE_LENGTHS sweeps {s['EPISODE_LENGTHS']}: give --episode_lengths={one} (its "
+                                 "horizons int(ratio * T) within the predictions' lookahead), or run the grid script "
+                                 "run_ltv_with_param_noise.py")
     config.check_numbers("HORIZON_RATIOS", s["HORIZON_RATIOS"], 0.0, 1.0)
     T = min(s["EPISODE_LENGTHS"])
     for ratio in s["HORIZON_RATIOS"]:

@@ -21,6 +21,9 @@ constants after the overrides)::
                                      system with a coefficient a :class:`NonlinearPredictions`
     inputs                           optional: the names of its settings that name files or folders it
                                      reads; their checksums are part of the study's fingerprint
+    episode_length                   optional: the one episode length T its predictions are made for (a
+                                     file's), None or absent for any; a script that sweeps several refuses
+                                     it unless it is the one
     fields(truth, k)                 optional, for a predictor that is not seeded: the predicted fields of
                                      every entry of its axes, ``{label: {"w": [T, k, n], ...}}`` (what
                                      ``predict`` is made of: ``from_fields``); run_export_predictions.py

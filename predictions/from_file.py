@@ -147,6 +147,8 @@ class FilePredictor:
         self.path = s["PREDICTIONS_FILE"]
         self.predicted = read(self.path)
         self.axes = {"predictions": (f"file:{Path(self.path).name}",)}
+        first = next(iter(self.predicted.values()))
+        self.episode_length = int(first.shape[0]) if first.ndim else None  # the file's T (from_fields checks it)
 
     def fields(self, truth, k):
         """The file's fields cut to horizon k, under its label."""

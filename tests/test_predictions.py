@@ -276,6 +276,20 @@ def test_a_predictor_class_of_ones_own_runs_the_curve_script_with_its_own_axis(t
     assert (table[table["blend"] == 1.0]["regret"] > truth["regret"].max()).all()
 
 
+@pytest.mark.parametrize("lengths, swept", [("20,40", "(20, 40)"), ("40", "(40,)")])
+def test_the_curve_script_refuses_a_predictions_file_for_other_episode_lengths_naming_the_way_out(tmp_path, capsys,
+                                                                                                  lengths, swept):
+    from_file.write(tmp_path / "w.npz", w=np.zeros((20, 20, 2)))
+    argv = ["--predictions=file", f"--predictions_file={tmp_path / 'w.npz'}", "--noise_seeds=200",
+            "--horizon_ratios=0.5,1.0", f"--out_dir={tmp_path}/o"]
+    err = _refused(capsys, run_ltv_dynamic_regret_curve_analysis.main, [*argv, f"--episode_lengths={lengths}"])
+    assert "error: PREDICTIONS: 'file' predicts episodes of T = 20 steps only and EPISODE_LENGTHS sweeps " \
+           f"{swept}: give --episode_lengths=20" in err, err
+    assert "or run the grid script run_ltv_with_param_noise.py" in err and not (tmp_path / "o").exists()
+    run_ltv_dynamic_regret_curve_analysis.main([*argv, "--episode_lengths=20"])  # the way out
+    assert list(pd.read_csv(tmp_path / "o/results.csv")["horizon"]) == [10, 20]
+
+
 def test_a_predictor_that_gives_the_wrong_batch_is_named(monkeypatch):
     class Wrong:
         seeded, axes = True, {"level": (1, 2)}
