@@ -71,7 +71,8 @@ def check_fields(fields, where):
         try:
             value = np.asarray(value)
         except ValueError as error:  # a ragged sequence, say
-            raise ValueError(f"{where}: field {name!r} is not an array ({' '.join(str(error).split())[:100]})") from None
+            why = " ".join(str(error).split())[:100]
+            raise ValueError(f"{where}: field {name!r} is not an array ({why})") from None
         _check_field(where, name, value.dtype, value.shape, budget.machine_memory())
 
 

@@ -334,7 +334,7 @@ def errors(weather, forecast):
 
 
 def _check_folder(folder):
-    """A ValueError naming FORECAST_CACHE_DIR if ``folder``, or the first of its parents that exists, is not a folder."""
+    """A ValueError naming FORECAST_CACHE_DIR if ``folder``, or the first of its parents that exists, is a file."""
     there = Path(folder)
     while not there.exists() and there != there.parent:
         there = there.parent
