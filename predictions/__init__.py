@@ -22,6 +22,9 @@ constants after the overrides)::
     inputs                           optional: the names of its settings that name files or folders it
                                      reads ("": not used); their checksums are part of the study's
                                      fingerprint (``experiment.run_inputs``, as a controller's)
+    episode_length                   optional: the one episode length T its predictions are made for (a
+                                     file's), None or absent for any; a script that sweeps several refuses
+                                     it unless it is the one
     fields(truth, k)                 optional, for a predictor that is not seeded: the predicted fields of
                                      every entry of its axes, ``{label: {"w": [T, k, n], ...}}`` (what
                                      ``predict`` is made of: ``from_fields``); run_export_predictions.py

@@ -1,6 +1,9 @@
 """Predictors as plug-ins: the noise models, a file of predictions, a forecaster and a predictor class of one's own."""
 
+import io
+import os
 import sys
+import zipfile
 
 import numpy as np
 import pandas as pd
@@ -143,6 +146,87 @@ def test_a_file_for_another_episode_length_is_refused_naming_the_field(tmp_path,
     assert "field 'w' has shape (50, 8, 2); this system and horizon need [20, >= 8, 2]" in err
 
 
+def _huge_member(path):
+    """A .npz whose member w claims, in its .npy header, an array of 437 TiB (and holds 64 bytes)."""
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (2**40, 60, 1)})
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("w.npy", header.getvalue() + bytes(64))
+
+
+def _npy_bytes(array):
+    out = io.BytesIO()
+    np.save(out, array)
+    return out.getvalue()
+
+
+def _text_member(path):
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("w.txt", "0.5")
+
+
+BAD_FILES = {  # name -> (what makes it at a path, what the one line says)
+    "fifo": (os.mkfifo, "is a FIFO, not a .npz file of predicted fields"),
+    "directory": (os.mkdir, "is a directory, not a .npz file of predicted fields"),
+    "npy": (lambda path: path.write_bytes(_npy_bytes(np.zeros((T, 8, 2)))),
+            "is a .npy file of one array; a predictions file is a .npz of named fields"),
+    "objects": (lambda path: np.savez(path, w=np.array([None, 1.0], dtype=object)),
+                "field 'w' holds Python objects, not numbers: a predictions file is read without unpickling"),
+    "huge": (_huge_member, "field 'w' is an array of shape (1099511627776, 60, 1) (491,520.0 GiB), more than the"),
+    "text": (_text_member, "member 'w.txt' is not an array"),
+}
+
+
+@pytest.mark.parametrize("bad", BAD_FILES)
+def test_a_predictions_file_that_is_no_npz_of_numbers_is_one_line_before_it_is_read(tmp_path, capsys, bad):
+    make, match = BAD_FILES[bad]
+    path = tmp_path / "p.npz"
+    make(path)
+    err = _refused(capsys, run_ltv_with_param_noise.main,
+                   [*TINY, "--predictions=file", f"--predictions_file={path}", f"--out_dir={tmp_path}/o"])
+    assert f"error: PREDICTIONS_FILE: {path}" in err and match in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def _nan_inside(system, k):
+    w = np.zeros((system.T, k, system.layout.n))
+    w[3, 1] = np.nan
+    return {"w": w}
+
+
+def _raises(system, k):
+    raise RuntimeError("no forecast today")
+
+
+BAD_FORECASTERS = {  # name -> (the forecaster, what the one line says after its name)
+    "none": (lambda system, k: {"w": None}, "field 'w' holds Python objects, not numbers"),
+    "nan": (_nan_inside, "field 'w' is not finite inside the episode"),
+    "shape": (lambda system, k: {"w": np.zeros((system.T, k))}, "field 'w' has shape (20, 5); this system and "
+                                                                 "horizon need [20, >= 5, 2]"),
+    "short": (lambda system, k: {"w": np.zeros((system.T, k - 1, 2))}, "field 'w' has shape (20, 4, 2)"),
+    "unknown": (lambda system, k: {"v": np.zeros((system.T, k, 2))}, "v are not fields of the data"),
+    "ragged": (lambda system, k: {"w": [[0.0], [0.0, 1.0]]}, "field 'w' is not an array"),
+    "empty": (lambda system, k: {}, "gives no predicted field"),
+    "raises": (_raises, "fields raised RuntimeError: no forecast today"),
+}
+
+
+@pytest.mark.parametrize("bad", BAD_FORECASTERS)
+def test_a_forecaster_whose_fields_a_file_would_refuse_is_one_line_before_any_is_written(tmp_path, capsys,
+                                                                                       monkeypatch, bad):
+    import run_export_predictions
+
+    forecaster, match = BAD_FORECASTERS[bad]
+    module = type(sys)("bad_forecasters")
+    module.forecast = forecaster
+    monkeypatch.setitem(sys.modules, "bad_forecasters", module)
+    err = _refused(capsys, run_export_predictions.main, ["--system=ltv", "--episode_length=20", "--lookahead=5",
+                                                         "--predictions=bad_forecasters:forecast",
+                                                         f"--out_dir={tmp_path}/o"])
+    assert f"error: PREDICTIONS 'bad_forecasters:forecast': {match}" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_forecaster_of_ones_own_in_another_folder_and_its_file_give_the_same_grid(tmp_path, monkeypatch):
     """A forecaster module outside the repository, found from the current folder; its forecasts as a file."""
     (tmp_path / "my_forecasts.py").write_text(
@@ -190,6 +274,20 @@ def test_a_predictor_class_of_ones_own_runs_the_curve_script_with_its_own_axis(t
     truth = table[table["blend"] == 0.0]
     assert np.all(np.abs(truth["regret"]) < 1e-9 * truth["opt_cost"])  # the whole episode predicted exactly: OPT
     assert (table[table["blend"] == 1.0]["regret"] > truth["regret"].max()).all()
+
+
+@pytest.mark.parametrize("lengths, swept", [("20,40", "(20, 40)"), ("40", "(40,)")])
+def test_the_curve_script_refuses_a_predictions_file_for_other_episode_lengths_naming_the_way_out(tmp_path, capsys,
+                                                                                                  lengths, swept):
+    from_file.write(tmp_path / "w.npz", w=np.zeros((20, 20, 2)))
+    argv = ["--predictions=file", f"--predictions_file={tmp_path / 'w.npz'}", "--noise_seeds=200",
+            "--horizon_ratios=0.5,1.0", f"--out_dir={tmp_path}/o"]
+    err = _refused(capsys, run_ltv_dynamic_regret_curve_analysis.main, [*argv, f"--episode_lengths={lengths}"])
+    assert "error: PREDICTIONS: 'file' predicts episodes of T = 20 steps only and EPISODE_LENGTHS sweeps " \
+           f"{swept}: give --episode_lengths=20" in err, err
+    assert "or run the grid script run_ltv_with_param_noise.py" in err and not (tmp_path / "o").exists()
+    run_ltv_dynamic_regret_curve_analysis.main([*argv, "--episode_lengths=20"])  # the way out
+    assert list(pd.read_csv(tmp_path / "o/results.csv")["horizon"]) == [10, 20]
 
 
 def test_a_predictor_that_gives_the_wrong_batch_is_named(monkeypatch):
