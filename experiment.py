@@ -5,15 +5,21 @@ study's mathematics. ``--system=<name>`` names a module of ``systems`` (its regi
 path): :func:`system_module` finds and checks it, :func:`check_system` checks the settings
 against it before any work, and the functions below it pass the settings to its interface.
 ``--predictions=<name>`` names a predictor of ``predictions`` (its registry or an import path
-``package.module:Name``): :func:`predictor` makes it, :func:`check_predictor` tries it on the
-run's first chunk before any work, and :func:`predict` gives the predictions of a horizon.
+``package.module:Name``): :func:`predictor` makes it and checks its axes, :func:`check_predictor`
+tries it at the run's smallest and largest horizons before any work, and :func:`predict` gives the
+predictions of a horizon. Every call of a plug-in's code goes through ``config.plug_in``: whatever it
+raises is one line naming the plug-in (and the horizon), before the sweep or during it.
 :func:`check_shared` checks the settings that several scripts share (noise types and models,
 seeds, episode lengths, variants, terminal costs, workers).
 """
 
 import inspect
+import io
 import json
 import math
+import numbers
+
+import pandas as pd
 
 import ltv_system
 import mpc
@@ -77,12 +83,9 @@ def check_seeds(name, seeds):
 def system_module(s):
     """The module of the settings' SYSTEM, checked for every part of the interface of ``systems``."""
     name = s["SYSTEM"]
-    try:
-        module = config.load(systems.REGISTRY.get(name, name))
-    except Exception as error:  # any failure to import the user's module is the user's input
-        why = f"{type(error).__name__}: {' '.join(str(error).split())}"
-        raise config.ConfigError(f"SYSTEM: {name!r} is neither a built-in system ({', '.join(systems.REGISTRY)}) nor an "
-                          f"importable system module ({why})") from None
+    path = systems.REGISTRY.get(name, name)
+    module = config.plug_in(f"SYSTEM: {name!r} is neither a built-in system ({', '.join(systems.REGISTRY)}) nor an "
+                            f"importable system module: importing {path!r}", config.load, path)
     missing = [part for part in systems.INTERFACE if not hasattr(module, part)]
     if missing:
         raise config.ConfigError(f"SYSTEM {name!r}: its module {module.__name__} lacks {', '.join(missing)} "
@@ -113,33 +116,27 @@ def check_system(s):
         why = " (the riccati backend solves unconstrained problems only)" if s["BACKEND"] == "riccati" else ""
         raise config.ConfigError(f"BACKEND: {s['BACKEND']!r} cannot solve SYSTEM {s['SYSTEM']!r}{why}; it needs "
                           + " or ".join(f"--backend={b}" for b in module.BACKENDS))
-    if hasattr(module, "check"):
-        try:  # a plug-in refuses a setting with a ValueError naming it
-            module.check(s)
-        except ValueError as error:
-            raise config.ConfigError(str(error)) from None
-        except Exception as error:  # anything else is a defect of the user's module: named, not a traceback
-            raise config.ConfigError(_failed(s, module, "check", error)) from None
-    try:  # the data's shapes and cost matrices, on an episode of two steps
-        system = module.make_system(s, 2)
-    except ValueError as error:
-        raise config.ConfigError(f"SYSTEM {s['SYSTEM']!r}: its data are inconsistent: {error}") from None
-    except Exception as error:
-        raise config.ConfigError(_failed(s, module, "make_system", error)) from None
+    if hasattr(module, "check"):  # a plug-in refuses a setting with a ValueError naming it
+        _system_call(s, module, "check", s, refusal="")
+    # the data's shapes and cost matrices, on an episode of two steps
+    system = _system_call(s, module, "make_system", s, 2,
+                          refusal=f"SYSTEM {s['SYSTEM']!r}: its data are inconsistent: ")
     if not isinstance(system, ltv_system.LTVSystem):
         raise config.ConfigError(f"SYSTEM {s['SYSTEM']!r}: make_system must return an ltv_system.LTVSystem, "
                           f"got {type(system).__name__}")
 
 
-def _failed(s, module, part, error):
-    """The one line for an exception other than ValueError raised by ``part`` of a system module."""
-    return (f"SYSTEM {s['SYSTEM']!r}: {part} of its module {module.__name__} raised {type(error).__name__}: "
-            f"{' '.join(str(error).split())[:160]} (a system refuses settings with ValueError)")
+def _system_call(s, module, part, *arguments, refusal=None):
+    """``part`` of the settings' system module called with ``arguments``: what it returns, or a ConfigError in one
+    line naming it (``config.plug_in``; with ``refusal``, a ValueError is its refusal of a setting)."""
+    hint = "" if refusal is None else " (a system refuses settings with ValueError)"
+    return config.plug_in(f"SYSTEM {s['SYSTEM']!r}: {part} of its module {module.__name__}", getattr(module, part),
+                          *arguments, refusal=refusal, hint=hint)
 
 
 def make_system(s, T):
     """The true data of the settings' SYSTEM for an episode of ``T`` steps."""
-    return system_module(s).make_system(s, T)
+    return _system_call(s, system_module(s), "make_system", s, T)
 
 
 def dimensions(s):
@@ -150,12 +147,12 @@ def dimensions(s):
 
 def system_columns(s):
     """The columns that name the settings' system in a results table."""
-    return {"system": s["SYSTEM"], **system_module(s).columns(s)}
+    return {"system": s["SYSTEM"], **_system_call(s, system_module(s), "columns", s)}
 
 
 def solve_opt(s, system):
     """OPT of the settings' SYSTEM on the true data of ``system``."""
-    return system_module(s).solve_opt(s, system)
+    return _system_call(s, system_module(s), "solve_opt", s, system)
 
 
 _SOLVED = {}  # (settings, T) -> (system, OPT) in this process: see system_and_opt
@@ -178,7 +175,7 @@ def system_and_opt(s, T):
 
 def run_online(s, system, predictions, progress):
     """Online MPC of the settings' SYSTEM and BACKEND for ``predict(s, system, k, <seeds>)``."""
-    return system_module(s).run_online(s, system, predictions, progress)
+    return _system_call(s, system_module(s), "run_online", s, system, predictions, progress)
 
 
 def check_unconstrained(s, what):
@@ -244,6 +241,27 @@ def system_defaults(s):
 # What a controller is told comes from a predictor (``predictions``): the built-in ones of
 # predictions.REGISTRY, or a user's class or forecaster function named by its import path.
 
+# The columns of the scripts' results beside a predictor's axes and the system's own (``columns(s)``): no axis may
+# take one of these names (check_axes). A test runs the scripts' chunks and checks that each of their columns is here.
+RESULT_COLUMNS = (
+    # mpc.evaluate: the metrics of an episode
+    "cost", "opt_cost", "regret", "regret_published", "per_step_error", "sum_e2", "per_step_error_published",
+    "diverged", "inaccurate_solves", "failed_solves", "opt_status", "opt_failed", "opt_suspect",
+    # the grids and the constant columns of run_ltv_with_param_noise.py and run_ltv_dynamic_regret_curve_analysis.py
+    "horizon", "seed", "horizon_ratio", "episode_length", "system", "system_seed", "variant", "backend",
+    "terminal_cost",
+    # run_adaptive_horizon.py: a controller's row (controllers' benches), hedge's and adaptive-hedge's own columns
+    "controller", "episode", "cost_vs_lqr", "median_horizon", "noise_model", "hedge_best_loss", "hedge_bound",
+    "hedge_delay", "hedge_delay_price", "hedge_fixed_bound", "hedge_gaps", "hedge_mean_horizon", "hedge_mixed",
+    "hedge_seconds_per_step", "hedge_truncation", "hedge_worst_case", "adaptive_bound", "adaptive_excess",
+    "adaptive_interval_regret", "adaptive_static",
+    # run_compute_front.py: results.csv and k_star.csv (metrics.compute_front)
+    "regret_mean", "regret_std", "regret_min", "regret_max", "n_seeds", "n_diverged", "seconds_per_step",
+    "cpu_seconds_per_step", "timing_runs", "timing_episodes", "timing_regret_gap", "regret_backend", "tolerance",
+    "k_star", "k_star_tol", "k_star_tol_cpu", "regret_at_k_star", "regret_at_k_star_tol", "seconds_at_k_star",
+    "seconds_at_k_star_cpu", "seconds_at_k_star_tol", "seconds_at_k_star_tol_cpu", "front", "front_cpu",
+)
+
 _PARTS = ("axes", "seeded", "predict")  # what a predictor has (predictions/__init__.py)
 _PREDICTORS = {}  # settings -> the predictor made for them, in this process
 
@@ -255,11 +273,8 @@ def predictor_class(name):
     if not attribute:
         raise config.ConfigError(f"PREDICTIONS: {name!r} is neither a built-in predictor ({', '.join(predictions.REGISTRY)}) "
                                  "nor an import path package.module:Name of a predictor class or forecaster function")
-    try:
-        module = config.load(module_path)
-    except Exception as error:  # any failure to import the user's module is the user's input
-        why = f"{type(error).__name__}: {' '.join(str(error).split())}"
-        raise config.ConfigError(f"PREDICTIONS: cannot import {module_path!r} of {name!r} ({why})") from None
+    module = config.plug_in(f"PREDICTIONS: cannot import {module_path!r} of {name!r}: importing it", config.load,
+                            module_path)
     if not hasattr(module, attribute):
         raise config.ConfigError(f"PREDICTIONS: the module {module.__name__} has no {attribute!r}")
     made = getattr(module, attribute)
@@ -280,39 +295,62 @@ def predictor(s):
     key = json.dumps(store.jsonable(s), sort_keys=True)
     if key not in _PREDICTORS:
         name = s.get("PREDICTIONS", "noise")
-        try:
-            made = predictor_class(name)(s)
-        except config.ConfigError:
-            raise
-        except ValueError as error:  # a predictor refuses a setting with a ValueError naming it
-            raise config.ConfigError(str(error)) from None
-        except Exception as error:
-            raise config.ConfigError(_predictor_failed(name, "making it", error)) from None
-        missing = [part for part in _PARTS if not hasattr(made, part)]
+        made = config.plug_in(f"PREDICTIONS {name!r}: making it", predictor_class(name), s, refusal="",
+                              hint=" (a predictor refuses settings with ValueError)")
+        parts = config.plug_in(f"PREDICTIONS {name!r}: reading its parts", lambda: {
+            part: getattr(made, part) for part in _PARTS + ("inputs",) if hasattr(made, part)})
+        missing = [part for part in _PARTS if part not in parts]
         if missing:
             raise config.ConfigError(f"PREDICTIONS {name!r}: the predictor lacks {', '.join(missing)} "
                                      "(see predictions/__init__.py)")
-        axes = made.axes
-        if not (isinstance(axes, dict) and axes and all(isinstance(v, tuple) and v for v in axes.values())):
-            raise config.ConfigError(f"PREDICTIONS {name!r}: its axes must be a dict of column names to non-empty "
-                                     f"tuples of values, got {axes!r}")
+        check_axes(f"PREDICTIONS {name!r}", parts["axes"], s)
+        inputs = parts.get("inputs", ())
+        if not (isinstance(inputs, (tuple, list)) and all(isinstance(one, str) for one in inputs)):
+            raise config.ConfigError(f"PREDICTIONS {name!r}: its inputs must be a tuple of names of settings, "
+                                     f"got {inputs!r}")
+        unknown = [one for one in inputs if one not in s]
+        if unknown:
+            raise config.ConfigError(f"PREDICTIONS {name!r}: its inputs name {', '.join(map(repr, unknown))}, which is "
+                                     "not a setting of this run (a predictor's own settings are its PARAMETERS)")
         if len(_PREDICTORS) >= 8:
             _PREDICTORS.clear()
         _PREDICTORS[key] = made
     return _PREDICTORS[key]
 
 
-def _predictor_failed(name, part, error):
-    """The one line for an exception other than ValueError raised by a predictor."""
-    return (f"PREDICTIONS {name!r}: {part} raised {type(error).__name__}: {' '.join(str(error).split())[:160]} "
-            "(a predictor refuses settings with ValueError)")
+def check_axes(what, axes, s):
+    """A ConfigError naming ``what`` (the predictor) unless ``axes`` are a predictor's axes: a dict of column names
+    to non-empty tuples of distinct values, the values of an axis all strings, all booleans or all numbers (not
+    NaN), written to a table and read back as they are, no name a column of the scripts' results
+    (:data:`RESULT_COLUMNS`, the system's own columns)."""
+    if not (isinstance(axes, dict) and axes and all(isinstance(v, tuple) and v for v in axes.values())):
+        raise config.ConfigError(f"{what}: its axes must be a dict of column names to non-empty tuples of values, "
+                                 f"got {axes!r}")
+    taken = set(RESULT_COLUMNS) | set(system_columns(s))
+    for name, values in axes.items():
+        if not isinstance(name, str) or not name or name in taken:
+            why = "a column of the scripts' results" if name in taken else "not a column name"
+            raise config.ConfigError(f"{what}: its axis {name!r} is {why}; name it otherwise")
+        kinds = {next((kind for kind in (bool, str, numbers.Real) if isinstance(value, kind)), None)
+                 for value in values}
+        if len(kinds) != 1 or None in kinds:
+            raise config.ConfigError(f"{what}: the values of its axis {name!r} must be all strings, all booleans or "
+                                     f"all numbers, got {values!r}")
+        if any(isinstance(value, numbers.Real) and math.isnan(value) for value in values):
+            raise config.ConfigError(f"{what}: its axis {name!r} holds NaN, got {values!r}")
+        if len(set(values)) != len(values):
+            raise config.ConfigError(f"{what}: its axis {name!r} has duplicated values: {values!r}")
+        read = tuple(pd.read_csv(io.StringIO(pd.DataFrame({name: values}).to_csv(index=False)))[name].tolist())
+        if str in kinds and read != values:  # a table's reader makes numbers, booleans or NaN of some strings
+            raise config.ConfigError(f"{what}: the strings of its axis {name!r} read back from a results table as "
+                                     f"{read!r}, not as {values!r}; give numbers as numbers, no empty string")
 
 
 def truth(s, system):
     """What the settings' predictor predicts of ``system``: its data and, if it has them, its coefficient and weather."""
     module = system_module(s)
-    coefficient = module.coefficient(s, system.T) if hasattr(module, "coefficient") else None
-    weather = module.weather(s, system.T) if hasattr(module, "weather") else None
+    coefficient = _system_call(s, module, "coefficient", s, system.T) if hasattr(module, "coefficient") else None
+    weather = _system_call(s, module, "weather", s, system.T) if hasattr(module, "weather") else None
     return predictions.Truth(system, coefficient, getattr(module, "DRAW_ENTRIES", None), weather)
 
 
@@ -333,19 +371,28 @@ def prediction_kept(s):
     return tuple(kept(s)) if kept else ()
 
 
+def _predictor_call(s, part, k, call, *arguments):
+    """``call(*arguments)``, ``part`` of the settings' predictor at horizon ``k``: what it returns, or a ConfigError
+    in one line naming the predictor and the horizon (``config.plug_in``; a ValueError names what it refuses)."""
+    name = s.get("PREDICTIONS", "noise")
+    return config.plug_in(f"PREDICTIONS {name!r}: {part} at horizon {k}", call, *arguments,
+                          refusal=f"PREDICTIONS {name!r} at horizon {k}: ")
+
+
 def predict(s, system, k, seeds):
-    """The predictions of horizon ``k`` of the settings' predictor, batch [*axes, len(seeds)]."""
+    """The predictions of horizon ``k`` of the settings' predictor, batch [*axes, len(seeds)]: or a ConfigError in
+    one line naming the predictor and the horizon."""
     made = predictor(s)
     shape = tuple(len(values) for values in made.axes.values()) + (len(seeds),)
     if k == 0:
         return predictions.horizon_zero(truth(s, system), shape)
-    got = made.predict(truth(s, system), k, tuple(seeds))
+    got = _predictor_call(s, "predict", k, made.predict, truth(s, system), k, tuple(seeds))
     linear = got.linear if isinstance(got, predictions.NonlinearPredictions) else got
     if not isinstance(linear, ltv_system.Predictions) or linear.batch_shape != shape or linear.k != k:
         what = (f"batch {linear.batch_shape}, horizon {linear.k}" if isinstance(linear, ltv_system.Predictions)
                 else type(linear).__name__)
-        raise ValueError(f"PREDICTIONS {s.get('PREDICTIONS', 'noise')!r}: predict gave {what}; expected "
-                         f"ltv_system.Predictions of batch {shape} (its axes, then the seeds) and horizon {k}")
+        raise config.ConfigError(f"PREDICTIONS {s.get('PREDICTIONS', 'noise')!r}: predict gave {what}; expected "
+                                 f"ltv_system.Predictions of batch {shape} (its axes, then the seeds) and horizon {k}")
     return got
 
 
@@ -365,8 +412,12 @@ def predict_entry(s, system, k, seeds, i):
     made, shape = predictor(s), (1, 1, len(seeds))
     if k > 0 and entry_alone(s):
         known = truth(s, system)
-        label, fields = list(made.fields(known, k).items())[i]
-        one = predictions.from_fields(known, k, fields, f"PREDICTIONS {s.get('PREDICTIONS')!r}, entry {label!r}")
+
+        def entry():
+            label, fields = list(made.fields(known, k).items())[i]
+            return predictions.from_fields(known, k, fields, f"PREDICTIONS {s.get('PREDICTIONS')!r}, entry {label!r}")
+
+        one = _predictor_call(s, "fields", k, entry)
         return predictions.take(predictions.stack([one], len(seeds)), (0,), shape)
     lengths = tuple(len(values) for values in made.axes.values())
     return predictions.take(predict(s, system, k, seeds), _unravel(i, lengths), shape)
@@ -381,9 +432,10 @@ def _unravel(i, lengths):
     return tuple(reversed(out))
 
 
-def check_predictor(s, T, k, seeds="SEEDS"):
-    """The settings' predictor made and tried on ``T`` steps at horizon ``k`` before any work: a ConfigError if not
-    (the noise models, whose settings check_shared checks, are made only).
+def check_predictor(s, T, horizons, seeds="SEEDS"):
+    """The settings' predictor made and tried on ``T`` steps at the smallest and the largest of the run's
+    ``horizons`` (those >= 1; horizon 0 is every predictor's) before any work: a ConfigError if not (the noise
+    models, whose settings check_shared checks, are made only).
 
     ``seeds``: the name of the setting of noise seeds; a predictor that is not seeded takes exactly one.
     """
@@ -394,15 +446,12 @@ def check_predictor(s, T, k, seeds="SEEDS"):
                                  f"the noise seed; give one (--{name.lower()}={s[name][0]})")
     if isinstance(made, noise_models.NoisePredictor):  # the noise models' settings are checked by check_shared
         return
+    tried = [k for k in horizons if k >= 1]
+    if not tried:
+        return
     system = make_system(s, T)
-    try:
+    for k in sorted({min(tried), max(tried)}, reverse=True):  # the largest first: the one most often refused
         got = predict(s, system, k, values[:1] if made.seeded else values)
-    except config.ConfigError:
-        raise
-    except ValueError as error:
-        raise config.ConfigError(str(error)) from None
-    except Exception as error:
-        raise config.ConfigError(_predictor_failed(s.get("PREDICTIONS", "noise"), "predict", error)) from None
     if isinstance(got, predictions.NonlinearPredictions) != hasattr(system_module(s), "coefficient"):
         raise config.ConfigError(f"PREDICTIONS {s.get('PREDICTIONS')!r}: SYSTEM {s['SYSTEM']!r} "
                                  + ("has a coefficient; its predictions must be predictions.NonlinearPredictions"

@@ -127,8 +127,8 @@ def validate(s):
         raise config.ConfigError(f"COST_PERIOD: the costs per period are written on a time-varying system's MPC "
                                  f"windows (this run plays kind {kind(s)!r}); leave it at 0")
     check_budget(s)
-    if s["PREDICTIONS"] not in ("noise", "network"):  # tried on the first chunk once the sizes are known to fit
-        experiment.check_predictor(system_settings(s), s["EPISODE_LENGTH"], max(s["HORIZONS"]), "SEEDS")
+    if s["PREDICTIONS"] not in ("noise", "network"):  # tried at the least and largest horizon once the sizes fit
+        experiment.check_predictor(system_settings(s), s["EPISODE_LENGTH"], s["HORIZONS"], "SEEDS")
 
 
 def check_budget(s):

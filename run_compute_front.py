@@ -160,7 +160,7 @@ def validate(s):
     width = experiment.error_width(dict(s, BACKEND=regret_backend(s)), s["SEEDS"])
     experiment.check_budget(s, lambda s: estimate(s, width), [("EPISODE_LENGTH", "steps", False),
                                                                ("SEEDS", "seeds", True)], globals())
-    experiment.check_predictor(dict(s, BACKEND=regret_backend(s)), s["EPISODE_LENGTH"], max(s["HORIZONS"]), "SEEDS")
+    experiment.check_predictor(dict(s, BACKEND=regret_backend(s)), s["EPISODE_LENGTH"], s["HORIZONS"], "SEEDS")
 
 
 def estimate(s, width):

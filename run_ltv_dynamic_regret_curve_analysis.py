@@ -67,9 +67,9 @@ def validate(s):
     width = experiment.error_width(s, s["NOISE_SEEDS"])  # the system's, once: the budget bisects on the estimate
     experiment.check_budget(s, lambda s: estimate(s, width), [("EPISODE_LENGTHS", "steps", False),
                                                                ("NOISE_SEEDS", "seeds", True)], globals())
-    # the predictor tried on the first chunk once the sizes are known to fit (it builds the system of T steps)
-    T = max(s["EPISODE_LENGTHS"])
-    experiment.check_predictor(s, T, int(max(s["HORIZON_RATIOS"]) * T), "NOISE_SEEDS")
+    # the predictor tried at the least and largest horizon once the sizes fit (it builds the system of T steps)
+    horizons = [int(ratio * T) for T in s["EPISODE_LENGTHS"] for ratio in s["HORIZON_RATIOS"]]
+    experiment.check_predictor(s, max(s["EPISODE_LENGTHS"]), horizons, "NOISE_SEEDS")
 
 
 def estimate(s, width):

@@ -59,8 +59,8 @@ def validate(s):
     width = experiment.error_width(s, s["SEEDS"])  # the system's, once: the budget bisects on the estimate
     experiment.check_budget(s, lambda s: estimate(s, width), [("EPISODE_LENGTH", "steps", False),
                                                                ("SEEDS", "seeds", True)], globals())
-    # the predictor tried on the first chunk once the sizes are known to fit (it builds the system of T steps)
-    experiment.check_predictor(s, s["EPISODE_LENGTH"], max(s["HORIZONS"]), "SEEDS")
+    # the predictor tried at the least and largest horizon once the sizes fit (it builds the system of T steps)
+    experiment.check_predictor(s, s["EPISODE_LENGTH"], s["HORIZONS"], "SEEDS")
 
 
 def estimate(s, width):

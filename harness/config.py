@@ -17,7 +17,8 @@ another. Overrides after it replace its values. The long studies of the Makefile
 
 A bad setting is a :class:`ConfigError` (a ``ValueError``): ``configure`` prints it as one line
 and exits with status 2 before any work. A plug-in (a system, say) refuses a setting by raising
-``ValueError`` with a message that names it; ``configure`` reports it the same way.
+``ValueError`` with a message that names it; ``configure`` reports it the same way. The scripts
+call a plug-in's code through :func:`plug_in`: whatever else it raises is one line naming the plug-in.
 
 Like every module of the harness, this one imports no module of the study's mathematics.
 """
@@ -247,6 +248,45 @@ def check_unique(name, values):
     """A ConfigError naming ``name`` if ``values`` repeats one."""
     if len(set(values)) != len(values):
         raise ConfigError(f"{name} has duplicated values: {values}")
+
+
+# --- plug-in code: what it raises, in one line ------------------------------------------------
+
+
+def message(error):
+    """The message of an exception on one line, even of one whose ``str`` raises."""
+    try:
+        return " ".join(str(error).split())
+    except KeyboardInterrupt:
+        raise
+    except BaseException:  # a plug-in's exception that cannot say what it is
+        return "(its message cannot be shown)"
+
+
+def described(error):
+    """``Type: message`` of an exception on one line, its message cut at 160 characters."""
+    text = message(error)[:160]
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__
+
+
+def plug_in(what, call, *arguments, refusal=None, hint=""):
+    """``call(*arguments)``, the code of a plug-in: what it returns, or a ConfigError in one line.
+
+    ``what`` names the plug-in and the part of it called (``"PREDICTIONS 'mine:P': predict at horizon 3"``).
+    A ConfigError passes as it is. With ``refusal`` (the text before the message; ``""``: the message
+    alone) a ValueError is the plug-in's refusal of a setting, which its message names; anything else
+    it raises (a ValueError without ``refusal``, SystemExit and the other BaseExceptions too) is a
+    defect: ``what`` raised ``Type: message``, then ``hint``. KeyboardInterrupt (Ctrl-C, and SIGTERM
+    in a sweep) passes.
+    """
+    try:
+        return call(*arguments)
+    except (KeyboardInterrupt, ConfigError):
+        raise
+    except BaseException as error:  # SystemExit(0) of a plug-in, say: never a silent end of the run
+        if refusal is not None and isinstance(error, ValueError):
+            raise ConfigError(refusal + message(error)) from None
+        raise ConfigError(f"{what} raised {described(error)}{hint}") from None
 
 
 def load(path):

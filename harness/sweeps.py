@@ -33,7 +33,8 @@ class Sweep:
     """The chunked, resumable, verified results of one run script in ``settings["OUT_DIR"]``.
 
     ``keys`` names the chunks in their final order. Use as a context manager (SIGTERM then ends
-    the run like Ctrl-C; the folder's lock is released on every exit)::
+    the run like Ctrl-C; a ConfigError of a chunk, a plug-in's fault, ends it with one line and exit
+    status 2, the chunks saved so far kept; the folder's lock is released on every exit)::
 
         with Sweep(__file__, settings, keys) as sweep:
             for key in sweep.pending():
@@ -256,6 +257,10 @@ class Sweep:
             print(f"\ninterrupted: {len(self._done)} of {len(self.keys)} chunks are saved in {self.chunks}/; "
                   "rerun the same command to resume", file=sys.stderr)
             raise SystemExit(130)
+        if kind is not None and issubclass(kind, ConfigError):  # a plug-in's fault in a chunk (config.plug_in)
+            print(f"error: {error}; {len(self._done)} of {len(self.keys)} chunks are saved in {self.chunks}/",
+                  file=sys.stderr)
+            raise SystemExit(2) from None
         if kind is not None and issubclass(kind, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
             where = f": {error.filename}" if error.filename else ""
             print(f"error: OUT_DIR {self.out} is full ({error.strerror}{where}); {len(self._done)} of "

@@ -13,7 +13,9 @@ constants after the overrides)::
     Predictor(s)                     reads and checks its settings; refuses one with a ValueError
                                      that names it
     axes                             the columns that label its predictions in a results table and their
-                                     values (a dict, in order): the batch of ``predict`` before the seed
+                                     values (a dict, in order): the batch of ``predict`` before the seed;
+                                     values distinct strings, booleans or numbers (not NaN), names none
+                                     of the results' columns (``experiment.RESULT_COLUMNS``)
     seeded                           True if its predictions depend on the noise seed; a run with a
                                      predictor that is not seeded takes exactly one seed
     predict(truth, k, seeds)         the predictions of horizon k >= 1 (:class:`Truth`), batch shape

@@ -1,17 +1,22 @@
 """Predictors as plug-ins: the noise models, a file of predictions, a forecaster and a predictor class of one's own."""
 
+import re
 import sys
 
 import numpy as np
 import pandas as pd
 import pytest
 
+import controllers
 import experiment
 from harness import config
 import ltv_system
 import mpc
 import predictions
+from metrics import compute_front
 from predictions import from_file, noise_models
+import run_adaptive_horizon
+import run_compute_front
 import run_ltv_dynamic_regret_curve_analysis
 import run_ltv_with_param_noise
 from examples import forecasters
@@ -120,7 +125,8 @@ def _refused(capsys, main, argv):
 @pytest.mark.parametrize("argv, match", [
     (["--predictions=file"], "error: PREDICTIONS_FILE: PREDICTIONS 'file' reads a .npz file"),
     (["--predictions=file", "--predictions_file=nothing_here.npz"], "PREDICTIONS_FILE: nothing_here.npz does not exist"),
-    (["--predictions=no_such_module:f"], "PREDICTIONS: cannot import 'no_such_module'"),
+    (["--predictions=no_such_module:f"], "PREDICTIONS: cannot import 'no_such_module' of 'no_such_module:f': importing "
+                                         "it raised ModuleNotFoundError"),
     (["--predictions=persistence"], "PREDICTIONS: 'persistence' is neither a built-in predictor "
                                     "(noise, file, network, weather, step-errors, attack)"),
     (["--predictions=examples.forecasters:WEIGHTS"], "is a tuple, not a predictor class or a forecaster function"),
@@ -140,6 +146,7 @@ def test_a_file_for_another_episode_length_is_refused_naming_the_field(tmp_path,
     from_file.write(tmp_path / "w.npz", w=np.zeros((50, 8, 2)))
     err = _refused(capsys, run_ltv_with_param_noise.main,
                    [*TINY, "--predictions=file", f"--predictions_file={tmp_path / 'w.npz'}", f"--out_dir={tmp_path}/o"])
+    assert "at horizon 8: PREDICTIONS_FILE" in err
     assert "field 'w' has shape (50, 8, 2); this system and horizon need [20, >= 8, 2]" in err
 
 
@@ -208,7 +215,7 @@ def test_a_predictor_that_gives_the_wrong_batch_is_named(monkeypatch):
     s = settings(PREDICTIONS="wrong_predictor:Wrong")
     with pytest.raises(config.ConfigError, match=r"predict gave batch \(1, 1, 1\), horizon 3; expected "
                                                   r"ltv_system.Predictions of batch \(2, 1\)"):
-        experiment.check_predictor(s, T, 3)
+        experiment.check_predictor(s, T, (3,))
 
 
 def test_the_adaptive_controllers_run_on_a_predictor_of_ones_own(tmp_path, capsys):
@@ -261,4 +268,182 @@ def test_a_predictor_that_raises_anything_is_one_line_naming_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "broken_predictor", module)
     with pytest.raises(config.ConfigError, match=r"PREDICTIONS 'broken_predictor:Broken': making it raised KeyError: "
                                                   r"'SETTING' \(a predictor refuses settings with ValueError\)"):
-        experiment.check_predictor(settings(PREDICTIONS="broken_predictor:Broken"), T, 3)
+        experiment.check_predictor(settings(PREDICTIONS="broken_predictor:Broken"), T, (3,))
+
+
+def _install(monkeypatch, name, **members):
+    """A plug-in module ``name`` holding ``members``, importable for the test's duration; its first member's path."""
+    monkeypatch.setattr(experiment, "_PREDICTORS", {})  # none made of another test's module of this name
+    module = type(sys)(name)
+    vars(module).update(members)
+    monkeypatch.setitem(sys.modules, name, module)
+    return f"{name}:{next(iter(members))}"
+
+
+def _exact(truth, k, seeds):
+    """Exact predictions of horizon k, batch [1, len(seeds)]."""
+    return predictions.broadcast(predictions.from_fields(truth, k, {}, "exact"), (1, len(seeds)))
+
+
+def _failing(failure, horizons):
+    """A predictor of one axis that fails at ``horizons`` (``failure``: how) and predicts exactly elsewhere."""
+
+    def predict(self, truth, k, seeds):
+        if k not in horizons:
+            return _exact(truth, k, seeds)
+        if failure == "raises":
+            raise KeyError("LEVEL")
+        if failure == "refuses":
+            raise ValueError("LEVEL: no forecast this short")
+        return _exact(truth, k, seeds + seeds)  # a batch of twice the seeds
+
+    return type("Failing", (), {"seeded": False, "axes": {"level": (1,)}, "__init__": lambda self, s: None,
+                                "predict": predict})
+
+
+SCRIPTS = {  # a run whose horizons are 3 and 8, on 20 steps of the paper's system
+    "grid": (run_ltv_with_param_noise.main, TINY),
+    "curve": (run_ltv_dynamic_regret_curve_analysis.main, ["--episode_lengths=20", "--horizon_ratios=0.15,0.4",
+                                                            "--noise_seeds=200"]),
+    "adaptive": (run_adaptive_horizon.main, ["--system=ltv", "--terminal_cost=myopic", "--system_seed=100",
+                                             "--controllers=fixed", "--horizons=3,8", "--episode_length=20"]),
+    "compute front": (run_compute_front.main, [*TINY, "--repeats=1"]),
+}
+FAILURES = {"raises": r"predict at horizon 3 raised KeyError: 'LEVEL'",
+            "refuses": r"at horizon 3: LEVEL: no forecast this short",
+            "gives the wrong batch": r"predict gave batch \(1, 2\), horizon 3; expected .* batch \(1, 1\) .* horizon 3"}
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+@pytest.mark.parametrize("failure", FAILURES)
+def test_a_predictor_that_fails_at_the_smallest_horizon_is_refused_before_any_work(tmp_path, capsys, monkeypatch,
+                                                                                    script, failure):
+    path = _install(monkeypatch, "failing_predictor", Failing=_failing(failure, (3,)))
+    main, argv = SCRIPTS[script]
+    err = _refused(capsys, main, [*argv, f"--predictions={path}", f"--out_dir={tmp_path}/out"])
+    assert re.search(rf"^error: PREDICTIONS 'failing_predictor:Failing'.*{FAILURES[failure]}", err), err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("main, argv, done", [
+    (run_ltv_with_param_noise.main, [*TINY[1:], "--horizons=3,5,8"], "horizon_0003"),
+    (run_ltv_dynamic_regret_curve_analysis.main, ["--episode_lengths=20", "--horizon_ratios=0.15,0.25,0.4",
+                                                  "--noise_seeds=200"], "T_0020_ratio_0.15"),
+], ids=["grid", "curve"])
+def test_a_predictor_that_fails_during_the_sweep_is_one_line_naming_the_horizon_and_keeps_the_chunks(
+        tmp_path, capsys, monkeypatch, main, argv, done):
+    """Tried at horizons 3 and 8, it fails at 5, after the chunk of horizon 3 is saved."""
+    path = _install(monkeypatch, "failing_predictor", Failing=_failing("raises", (5,)))
+    err = _refused(capsys, main, [*argv, f"--predictions={path}", f"--out_dir={tmp_path}/out"])
+    assert err.startswith("error: PREDICTIONS 'failing_predictor:Failing': predict at horizon 5 raised KeyError: "
+                          f"'LEVEL'; 1 of 3 chunks are saved in {tmp_path}/out/chunks/"), err
+    assert (tmp_path / "out" / "chunks" / f"{done}.json").is_file()
+
+
+def test_a_forecaster_that_fails_in_a_chunk_of_the_adaptive_sweep_is_one_line_naming_the_horizon(
+        tmp_path, capsys, monkeypatch):
+    """A forecaster gives each chunk its entry alone (experiment.predict_entry): it fails at horizon 5 there."""
+
+    def forecast(system, k):
+        if k == 5:
+            raise ZeroDivisionError("no forecast")
+        return {"w": np.repeat(system.w[:, None, :], k, axis=1)}
+
+    path = _install(monkeypatch, "failing_forecaster", forecast=forecast)
+    with pytest.raises(SystemExit) as exit_:
+        run_adaptive_horizon.main([*SCRIPTS["adaptive"][1], "--horizons=3,5,8", f"--predictions={path}",
+                                   f"--out_dir={tmp_path}/out"])
+    err = capsys.readouterr().err.splitlines()[-1]  # after the chunks' progress bar
+    assert exit_.value.code == 2, err
+    assert err.startswith("error: PREDICTIONS 'failing_forecaster:forecast': fields at horizon 5 raised "
+                          "ZeroDivisionError: no forecast; 0 of 1 chunks are saved"), err
+
+
+@pytest.mark.parametrize("axes, match", [
+    *[({column: (1.0, 2.0)}, rf"its axis '{column}' is a column of the scripts' results")
+      for column in ("horizon", "seed", "cost", "controller", "regret", "u_max")],  # u_max: the system's own column
+    ({"level": ("0.1", "0.2")}, r"the strings of its axis 'level' read back from a results table as \(0.1, 0.2\)"),
+    ({"level": ("NA",)}, r"the strings of its axis 'level' read back .* \(nan,\)"),
+    ({"level": (1, "a")}, r"the values of its axis 'level' must be all strings, all booleans or all numbers"),
+    ({"level": ((1, 2),)}, r"the values of its axis 'level' must be all strings"),
+    ({"level": (0.1, 0.1)}, r"its axis 'level' has duplicated values: \(0.1, 0.1\)"),
+    ({"level": (0.1, float("nan"))}, r"its axis 'level' holds NaN"),
+    ({"level": [0.1]}, r"its axes must be a dict of column names to non-empty tuples"),
+])
+def test_predictor_axes_that_a_results_table_cannot_hold_are_refused_naming_the_axis(monkeypatch, axes, match):
+    predictor = type("Axes", (), {"seeded": True, "axes": axes, "__init__": lambda self, s: None, "predict": _exact})
+    path = _install(monkeypatch, "axes_predictor", Axes=predictor)
+    with pytest.raises(config.ConfigError, match=rf"^PREDICTIONS 'axes_predictor:Axes': {match}"):
+        experiment.predictor(settings(PREDICTIONS=path))
+
+
+def test_the_columns_of_every_scripts_results_are_declared(tmp_path):
+    """Each script's chunk, with every controller on a plant: its columns beside the axes are RESULT_COLUMNS or the
+    system's own."""
+    s = settings(EPISODE_LENGTH=20, OUT_DIR=str(tmp_path), HORIZONS=(3,), TOLERANCE=0.05)
+    axes, own = set(experiment.prediction_axes(s)), set(experiment.system_columns(s))
+    tables = [run_ltv_with_param_noise.horizon_chunk(s, 3, False)[0],
+              run_ltv_dynamic_regret_curve_analysis.length_chunk(dict(s, EPISODE_LENGTHS=(20,), NOISE_SEEDS=(7,)),
+                                                                (20, 0.2), False)[0]]
+    front = run_compute_front.horizon_chunk(dict(s, BACKENDS=("riccati",), REGRET_BACKEND="", TIMING_SEEDS=1,
+                                                 TIMING_STRENGTH=0.3, REPEATS=1, TIMING_SECONDS=0.0), 3)
+    tables += [front, compute_front.with_cpu(front, tuple(axes), 0.05)]
+    plant = config.configure(vars(run_adaptive_horizon), ["--episode_length=100", "--horizons=0,2",
+                                                          f"--out_dir={tmp_path}/a"], None, experiment.system_defaults,
+                             experiment.plug_in_parameters)
+    every = tuple(name for name in controllers.REGISTRY
+                  if controllers.find(name).refuse("fixed-0" if name == "fixed" else name,
+                                                   run_adaptive_horizon.context(plant)) is None)
+    assert "hedge" in every and "adaptive-hedge" in every
+    table, _ = run_adaptive_horizon.chunk(dict(plant, CONTROLLERS=every), "disturbance", 0.025)
+    tables.append(table)
+    for table in tables:
+        assert set(table.columns) - axes - own <= set(experiment.RESULT_COLUMNS), set(table.columns)
+
+
+@pytest.mark.parametrize("inputs, match", [
+    (("PREDICTIONS_FILE", "LEVEL_FILE"), r"its inputs name 'LEVEL_FILE', which is not a setting of this run"),
+    ("PREDICTIONS_FILE", r"its inputs must be a tuple of names of settings, got 'PREDICTIONS_FILE'"),
+])
+def test_a_predictor_whose_inputs_name_no_setting_is_refused_naming_it(monkeypatch, inputs, match):
+    predictor = type("Reads", (), {"seeded": True, "axes": {"level": (1,)}, "inputs": inputs,
+                                   "__init__": lambda self, s: None, "predict": _exact})
+    path = _install(monkeypatch, "reading_predictor", Reads=predictor)
+    with pytest.raises(config.ConfigError, match=rf"^PREDICTIONS 'reading_predictor:Reads': {match}"):
+        experiment.predictor(settings(PREDICTIONS=path))
+
+
+class _Unsayable(Exception):
+    def __str__(self):
+        raise RuntimeError("no message")
+
+
+class _Base(BaseException):
+    pass
+
+
+RAISED = {"SystemExit(0)": (SystemExit(0), "SystemExit: 0"), "a BaseException": (_Base("odd"), "_Base: odd"),
+          "an unsayable exception": (_Unsayable(), r"_Unsayable: \(its message cannot be shown\)")}
+
+
+@pytest.mark.parametrize("raised", RAISED)
+@pytest.mark.parametrize("part", ["making it", "predict at horizon 3"])
+def test_anything_a_predictor_raises_is_one_line_naming_it(monkeypatch, part, raised):
+    error, shown = RAISED[raised]
+
+    def fail(*arguments):
+        raise error
+
+    members = {"seeded": True, "axes": {"level": (1,)}, "__init__": lambda self, s: None, "predict": _exact}
+    members["__init__" if part == "making it" else "predict"] = fail
+    path = _install(monkeypatch, "raising_predictor", Raising=type("Raising", (), members))
+    with pytest.raises(config.ConfigError, match=rf"^PREDICTIONS 'raising_predictor:Raising': {part} raised {shown}"):
+        experiment.check_predictor(settings(PREDICTIONS=path), T, (3,))
+
+
+def test_ctrl_c_in_a_plug_in_stays_an_interrupt():
+    def interrupted():
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        config.plug_in("PREDICTIONS 'mine'", interrupted)

@@ -73,6 +73,47 @@ def test_a_module_with_a_bad_part_is_refused_naming_the_part(monkeypatch, part, 
         experiment.system_module({"SYSTEM": "fake_system"})
 
 
+class _Unsayable(Exception):
+    def __str__(self):
+        raise RuntimeError("no message")
+
+
+class _Base(BaseException):
+    pass
+
+
+@pytest.mark.parametrize("error, shown", [(SystemExit(0), "SystemExit: 0"), (_Base("odd"), "_Base: odd"),
+                                          (_Unsayable(), r"_Unsayable: \(its message cannot be shown\)")],
+                         ids=["SystemExit(0)", "a BaseException", "an unsayable exception"])
+@pytest.mark.parametrize("part", ["check", "make_system", "solve_opt"])
+def test_anything_a_system_module_raises_is_one_line_naming_the_part(monkeypatch, part, error, shown):
+    def fail(*arguments):
+        raise error
+
+    module = types.ModuleType("raising_system")
+    for name in systems.INTERFACE:
+        setattr(module, name, getattr(two_rooms, name))
+    setattr(module, part, fail)
+    monkeypatch.setitem(sys.modules, "raising_system", module)
+    s = {"SYSTEM": "raising_system", "BACKEND": "riccati", "SYSTEM_SEED": 0}
+    with pytest.raises(config.ConfigError, match=rf"^SYSTEM 'raising_system': {part} of its module raising_system "
+                                                 rf"raised {shown}"):
+        experiment.check_system(s)
+        experiment.solve_opt(s, experiment.make_system(s, 2))
+
+
+def test_a_system_module_that_exits_as_it_is_imported_is_named(tmp_path, monkeypatch):
+    (tmp_path / "exits_here.py").write_text("raise SystemExit(0)\n")
+    monkeypatch.chdir(tmp_path)
+    try:
+        with pytest.raises(config.ConfigError, match=r"^SYSTEM: 'exits_here' is neither a built-in system .* nor an "
+                                                     r"importable system module: importing 'exits_here' raised "
+                                                     r"SystemExit: 0$"):
+            experiment.system_module({"SYSTEM": "exits_here"})
+    finally:
+        sys.modules.pop("exits_here", None)
+
+
 @pytest.mark.script
 def test_a_system_module_without_run_online_is_refused_before_any_work(tmp_path):
     """A module in the current folder, run from there: refused with one line naming system and part."""
