@@ -112,11 +112,8 @@ def find(name):
     """The class of a controller name: ``fixed-<k>``, a key of :data:`REGISTRY` or an import path ``module:Class``."""
     path = REGISTRY["fixed" if name.startswith("fixed-") else name] if ":" not in name else name
     module, _, attribute = path.partition(":")
-    try:
-        cls = getattr(config.load(module), attribute)
-    except Exception as error:  # any failure to import the user's class is the user's input
-        why = f"{type(error).__name__}: {' '.join(str(error).split())}"
-        raise ValueError(f"CONTROLLERS: {name!r} is not an importable controller class ({why})") from None
+    cls = config.plug_in(f"CONTROLLERS: {name!r} is not an importable controller class: loading {path!r}",
+                         lambda: getattr(config.load(module), attribute))
     missing = [part for part in INTERFACE if not callable(getattr(cls, part, None))]
     if missing:
         raise ValueError(f"CONTROLLERS: {name!r} lacks {', '.join(missing)} of the controller interface "
@@ -164,28 +161,54 @@ def bench(names, context):
 
 
 def refusal(names, context):
-    """None if every controller of ``names`` (:func:`expand`-ed) runs on ``context``, else the one line why not."""
+    """None if every controller of ``names`` (:func:`expand`-ed) runs on ``context``, else the one line why not.
+
+    A controller whose ``refuse`` raises or gives neither None nor a str, or whose ``USES`` (``uses``)
+    names no controller of HORIZONS, is a ConfigError naming it.
+    """
     reason = bench_class(context).refuse(context)
     if reason is not None:
         return reason
     for name in names:
-        reason = find(name).refuse(name, context)
+        reason = refused(name, context)
         if reason is not None:
-            here = [one for one in REGISTRY if find(one).refuse("fixed-0" if one == "fixed" else one, context) is None]
+            here = [one for one in REGISTRY if refused("fixed-0" if one == "fixed" else one, context) is None]
             return f"CONTROLLERS: {name!r} {reason}; these run here: {', '.join(here)}"
+    for name in names:  # once every refuse answered: hedge's candidates are the controllers that run here
+        for used in uses(name, find(name), context):
+            try:
+                check([used], context.horizons)
+            except ValueError as error:
+                why = str(error).removeprefix(f"CONTROLLERS: {used!r} ")
+                raise config.ConfigError(f"CONTROLLERS {name!r}: its USES names {used!r}, which {why}") from None
     return None
 
 
-def uses(cls, context):
-    """The names of the controllers whose outcomes ``cls`` reads: ``cls.uses(context)`` or ``cls.USES``."""
-    return tuple(cls.uses(context)) if hasattr(cls, "uses") else tuple(getattr(cls, "USES", ()))
+def refused(name, context):
+    """The answer of controller ``name``'s ``refuse(name, context)``: None (it runs here) or why not, a str; a
+    ConfigError naming it if it raises or gives anything else."""
+    reason = config.plug_in(f"CONTROLLERS {name!r}: refuse", find(name).refuse, name, context)
+    if not (reason is None or (isinstance(reason, str) and reason.strip())):
+        raise config.ConfigError(f"CONTROLLERS {name!r}: refuse gave {reason!r}; it gives None (the controller runs "
+                                 "here) or why not, a str (see controllers/__init__.py)")
+    return reason
+
+
+def uses(name, cls, context):
+    """The names of the controllers whose outcomes ``cls`` (controller ``name``) reads: ``cls.uses(context)`` or
+    ``cls.USES``; a ConfigError naming it if it raises or they are not a tuple of names."""
+    got = config.plug_in(f"CONTROLLERS {name!r}: uses",
+                         lambda: cls.uses(context) if hasattr(cls, "uses") else getattr(cls, "USES", ()))
+    if not (isinstance(got, (tuple, list)) and all(isinstance(one, str) for one in got)):
+        raise config.ConfigError(f"CONTROLLERS {name!r}: its USES must be a tuple of controller names, got {got!r}")
+    return tuple(got)
 
 
 def classes(names, context):
     """``{name: class}`` of ``names`` with the controllers they use (``USES``) before them."""
     out = {}
     for name in names:
-        for one in uses(find(name), context) + (name,):
+        for one in uses(name, find(name), context) + (name,):
             out.setdefault(one, find(one))
     return out
 
@@ -196,13 +219,20 @@ def play(names, context, bench, batch):
     One player per controller for the batch; every episode is built once and played by every
     controller in turn (those it ``USES`` first), then ``finish`` turns what a controller kept into
     its outcomes.
+
+    A controller's ``__init__``, ``run`` or ``finish`` that raises, or a ``run`` that gives None, is a
+    ConfigError naming it (``config.plug_in``).
     """
-    players = {name: cls(name, context) for name, cls in classes(names, context).items()}
+    players = {name: config.plug_in(f"CONTROLLERS {name!r}: __init__", cls, name, context)
+               for name, cls in classes(names, context).items()}
     kept = {name: [] for name in players}
     for episode in bench.episodes(batch):
         played = {}
         for name, player in players.items():
-            played[name] = player.run(episode, played)
+            played[name] = config.plug_in(f"CONTROLLERS {name!r}: run", player.run, episode, played)
+            if played[name] is None:
+                raise config.ConfigError(f"CONTROLLERS {name!r}: run gave None; it gives the outcome of the episode "
+                                         "(see controllers/__init__.py)")
             kept[name].append(played[name])
-    return {name: players[name].finish(kept[name]) if hasattr(players[name], "finish") else kept[name]
-            for name in names}
+    return {name: config.plug_in(f"CONTROLLERS {name!r}: finish", players[name].finish, kept[name])
+            if hasattr(players[name], "finish") else kept[name] for name in names}

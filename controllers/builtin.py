@@ -10,7 +10,8 @@ time-invariant plant, ``adaptive_varying`` and ``own_varying`` on a time-varying
 
 import numpy as np
 
-from controllers import adaptive_hedge, adaptive_varying, find, hedge, network, own, own_varying, plant, published, windows
+from controllers import (adaptive_hedge, adaptive_varying, find, hedge, network, own, own_varying, plant, published,
+                         refused, windows)
 import mpc
 
 # What a controller says on a kind of episode it lacks: the kind it needs.
@@ -505,4 +506,4 @@ def _price(context):
 
 def _runs(name, context):
     """True if the controller ``name`` runs on ``context`` (its own refusal is None)."""
-    return find(name).refuse(name, context) is None
+    return refused(name, context) is None

@@ -103,4 +103,70 @@ def test_a_controller_that_cannot_run_is_refused_in_one_line_before_any_work(tmp
     assert "Traceback" not in done.stderr and not (tmp_path / "out").exists()
     done = _run(tmp_path, "--controllers=half_trust:Missing", "--out_dir=out")
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert "CONTROLLERS: 'half_trust:Missing' is not an importable controller class (AttributeError" in done.stderr
+    assert ("CONTROLLERS: 'half_trust:Missing' is not an importable controller class: loading 'half_trust:Missing' "
+            "raised AttributeError") in done.stderr
+
+
+class _Unsayable(Exception):
+    def __str__(self):
+        raise RuntimeError("no message")
+
+
+def _raise(error):
+    def method(*arguments):
+        raise error
+    return method
+
+
+def _controller(**members):
+    """A controller class that runs everywhere and plays nothing (``run`` is never reached), with ``members``."""
+    return type("Mine", (), {"refuse": classmethod(lambda cls, name, context: None),
+                             "__init__": lambda self, name, context: None, "run": _raise(AssertionError("not played")),
+                             **members})
+
+
+def _stopped(tmp_path, capsys, monkeypatch, cls):
+    """The exit status and the last line of stderr of run_adaptive_horizon.py with the controller ``cls``."""
+    import run_adaptive_horizon
+
+    module = type(sys)("my_controller")
+    module.Mine = cls
+    monkeypatch.setitem(sys.modules, "my_controller", module)
+    with pytest.raises(SystemExit) as stop:
+        run_adaptive_horizon.main(["--controllers=fixed-1,my_controller:Mine", "--horizons=0,1", "--episode_length=50",
+                                   f"--out_dir={tmp_path}/out"])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return stop.value.code, err.splitlines()[-1]  # after the chunks' progress bar, if any
+
+
+@pytest.mark.parametrize("members, message", [
+    ({"refuse": classmethod(_raise(KeyError("SYSTEM")))}, "refuse raised KeyError: 'SYSTEM'"),
+    ({"refuse": classmethod(_raise(SystemExit(0)))}, "refuse raised SystemExit: 0"),
+    ({"refuse": classmethod(_raise(_Unsayable()))}, "refuse raised _Unsayable: (its message cannot be shown)"),
+    ({"refuse": classmethod(lambda cls, name, context: 3)}, "refuse gave 3; it gives None (the controller runs here) "
+                                                            "or why not, a str"),
+    ({"refuse": classmethod(lambda cls, name, context: "")}, "refuse gave ''"),
+    ({"USES": ("nope",)}, "its USES names 'nope', which is not one of fixed, best-fixed"),
+    ({"USES": ("fixed-9",)}, "its USES names 'fixed-9', which is not fixed-<k> with k one of HORIZONS (0, 1)"),
+    ({"USES": "gaps"}, "its USES must be a tuple of controller names, got 'gaps'"),
+    ({"uses": classmethod(_raise(RuntimeError("no candidates")))}, "uses raised RuntimeError: no candidates"),
+])
+def test_a_controller_whose_refuse_or_uses_is_broken_is_refused_in_one_line_naming_it(tmp_path, capsys, monkeypatch,
+                                                                                      members, message):
+    code, err = _stopped(tmp_path, capsys, monkeypatch, _controller(**members))
+    assert code == 2 and err.startswith(f"error: CONTROLLERS 'my_controller:Mine': {message}"), err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("members, message", [
+    ({"__init__": _raise(KeyError("HORIZONS"))}, "__init__ raised KeyError: 'HORIZONS'"),
+    ({"run": _raise(ZeroDivisionError("division by zero"))}, "run raised ZeroDivisionError: division by zero"),
+    ({"run": _raise(SystemExit(0))}, "run raised SystemExit: 0"),
+    ({"run": _raise(_Unsayable())}, "run raised _Unsayable: (its message cannot be shown)"),
+    ({"run": lambda self, episode, played: None}, "run gave None; it gives the outcome of the episode"),
+])
+def test_a_controller_that_fails_as_it_plays_is_one_line_naming_it(tmp_path, capsys, monkeypatch, members, message):
+    code, err = _stopped(tmp_path, capsys, monkeypatch, _controller(**members))
+    assert code == 2 and err.startswith(f"error: CONTROLLERS 'my_controller:Mine': {message}"), err
+    assert err.endswith(f"0 of 1 chunks are saved in {tmp_path}/out/chunks/"), err

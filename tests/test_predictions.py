@@ -392,8 +392,8 @@ def test_the_columns_of_every_scripts_results_are_declared(tmp_path):
                                                           f"--out_dir={tmp_path}/a"], None, experiment.system_defaults,
                              experiment.plug_in_parameters)
     every = tuple(name for name in controllers.REGISTRY
-                  if controllers.find(name).refuse("fixed-0" if name == "fixed" else name,
-                                                   run_adaptive_horizon.context(plant)) is None)
+                  if controllers.refused("fixed-0" if name == "fixed" else name, run_adaptive_horizon.context(plant))
+                  is None)
     assert "hedge" in every and "adaptive-hedge" in every
     table, _ = run_adaptive_horizon.chunk(dict(plant, CONTROLLERS=every), "disturbance", 0.025)
     tables.append(table)
