@@ -131,7 +131,7 @@ CASES = {  # the commands of issue 25, case 3
     "offline": (run_ltv_ground_truth_parameters, [f"--episode_length={HUGE}"], "EPISODE_LENGTH", "need about"),
     "perturbation": (run_perturbation_analysis, [f"--episode_length={HUGE}"], "EPISODE_LENGTH", "need about"),
     "regret vs system": (run_regret_vs_system, [f"--episode_length={HUGE}"], "EPISODE_LENGTH", "need about"),
-    "grid seeds": (run_ltv_with_param_noise, ["--seeds=0..2000000"], "SEEDS", "2,000,001 seeds is more than"),
+    "grid seeds": (run_ltv_with_param_noise, ["--seeds=0..2000000"], "--seeds", "the range 0..2000000 has more than"),
     "episode length bound": (run_ltv_with_param_noise, ["--episode_length=10000000000"], "EPISODE_LENGTH",
                              "outside the allowed range"),
 }

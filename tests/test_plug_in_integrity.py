@@ -79,8 +79,8 @@ def test_a_predictor_that_writes_into_the_truth_is_refused_in_one_line_naming_it
         settings(f"--predictions={THIS}:{name}", "--controllers=fixed", "--episode_length=100", "--out_dir=unused")
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and f"PREDICTIONS '{THIS}:{name}': writes into the true data" in err
-    assert "read-only" in err
+    assert len(err.splitlines()) == 1 and f"PREDICTIONS '{THIS}:{name}': " in err
+    assert "writes into the data it is handed, which are read-only" in err
 
 
 class _Plant:
@@ -127,8 +127,8 @@ class ChangesTheFixedRuns(_Plant):
 @pytest.mark.parametrize("name", ["ZeroesW", "ScalesPredictions", "ChangesTheGains", "ChangesTheFixedRuns"])
 def test_a_controller_that_writes_into_its_episode_is_refused_naming_it(name):
     s = settings(f"--controllers=fixed-7,{THIS}:{name}", "--episode_length=200", "--out_dir=unused")
-    with pytest.raises(ValueError, match=rf"CONTROLLERS '{THIS}:{name}': writes into what its episode hands it, "
-                                         "which is read-only"):
+    with pytest.raises(ValueError, match=rf"CONTROLLERS '{THIS}:{name}': run writes into the data it is handed, "
+                                         "which are read-only"):
         chunk(s)
 
 
@@ -172,7 +172,7 @@ LTV = ("--system=ltv", "--terminal_cost=myopic", "--horizons=1,5", "--episode_le
 @pytest.mark.parametrize("name", ["ZeroesTheSystem", "ChangesThePredictions", "ChangesOpt"])
 def test_a_controller_that_writes_into_a_time_varying_episode_is_refused_naming_it(name):
     s = settings(f"--controllers=fixed,{THIS}:{name}", *LTV)
-    with pytest.raises(ValueError, match=rf"CONTROLLERS '{THIS}:{name}': writes into what its episode hands it"):
+    with pytest.raises(ValueError, match=rf"CONTROLLERS '{THIS}:{name}': run writes into the data it is handed"):
         chunk(s)
 
 
