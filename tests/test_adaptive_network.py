@@ -272,7 +272,10 @@ def test_the_grid_and_curve_scripts_run_on_the_network_as_a_predictor(tmp_path, 
     assert list(table.columns[:3]) == ["train_steps", "horizon", "seed"]
     network = pd.read_csv(network_dir / "results.csv").set_index(["train_steps", "horizon"])
     rows = table.set_index(["train_steps", "horizon"]).loc[network.index]
-    np.testing.assert_allclose(rows["regret"], network["regret"], rtol=1e-13)
+    # the same closed loops solved in two batch layouts: equal to the rounding of their costs (1e-12 of a cost: the
+    # regret, a cost minus OPT's, has that absolute error whatever its size)
+    np.testing.assert_allclose(rows["cost"], network["cost"], rtol=1e-12)
+    assert (np.abs(rows["regret"] - network["regret"]) <= 1e-12 * network["cost"]).all()
     curve = subprocess.run([sys.executable, "run_ltv_dynamic_regret_curve_analysis.py", "--predictions=network",
                             f"--network_dir={network_dir}", f"--out_dir={tmp_path}/curve"], cwd=ROOT,
                            capture_output=True, text=True)

@@ -268,7 +268,9 @@ def test_training_gives_the_same_bytes_at_two_kernel_dispatch_levels(tmp_path):
     levels = {name: _dispatch_levels(env) for name, env in _DISPATCH.items()}
     if levels["avx2"][0] != "AVX2":
         pytest.skip(f"this CPU has no AVX2 kernels (torch reports {levels['avx2'][0]})")
-    assert levels["default"][0] == "DEFAULT" and levels["default"][1] < levels["avx2"][1]  # two code paths really
+    if not (levels["default"][0] == "DEFAULT" and levels["default"][1] < levels["avx2"][1]):
+        pytest.skip(f"this CPU gives one MKL code path at both levels (torch and MKL report {levels}): no two paths "
+                    "to compare")
     args = ["--train_checkpoints=50,300", "--horizons=5,20", "--hidden=64", "--episode_length=20"]
     for name, env in _DISPATCH.items():
         subprocess.run([sys.executable, str(ROOT / "run_ltv_with_nn_predictions.py"), *args,
