@@ -10,14 +10,22 @@ the predictions, not by the controller:
 
 - ``"plant"``: a time-invariant LQ system with the DARE terminal cost (the GAPS/BAPS benchmark):
   ``plant.Episode`` (the plant, the true ``w [T, n]``, the predicted ``what [T, K, n]``), one
-  noise seed at a time; the outcome a ``plant.Outcome`` (cost, inputs, horizon and trusts at
+  noise seed at a time; the outcome a ``plant.Outcome`` (states, inputs, horizon and trusts at
   ``plant.trace_times``);
 - ``"windows"``: a time-varying system (the paper's), on its own MPC windows: ``windows.Episode``,
   one episode of every noise seed at once (the fixed horizons' runs, the predictions of the
-  longest horizon ``longest``, the system and OPT); the outcome a ``windows.Outcome`` (the
-  ``mpc.evaluate`` metrics of the batch, the horizon in force);
+  longest horizon ``longest``, the system and OPT); the outcome a ``windows.Outcome`` (every
+  seed's states and inputs, the horizon in force);
 - ``"network"``: a network's predictions, the same whichever solve asks: ``network.Episode``
-  (the predicted data, the gains of every horizon); the outcome a ``network.Outcome``.
+  (the predicted data, the gains of every horizon); the outcome a ``network.Outcome`` (states,
+  inputs, the horizon in force).
+
+What a controller is handed is read-only (``ltv_system.read_only``: the true data, OPT, the
+predictions, the fixed horizons' runs); a write into it stops the run with one line naming the
+controller. An outcome holds the states ``x`` (from x_0 = 0) and inputs ``u`` the controller
+played; the bench checks that each state follows from the one before and its input under the true
+dynamics (:func:`applied`) and computes the cost, the regret and the divergence flag itself. Its
+``extra`` columns are the controller's own and may not be named like the bench's (:func:`row`).
 
 A controller is a class with, ``context`` a :class:`Context`::
 
