@@ -43,10 +43,12 @@ data/regret_vs_gamma/settings.json: run_regret_vs_system.py $(LIBRARY)
 	$(PYTHON) $< --swept=GAMMA --values=0,0.25,0.5,1,2 --out_dir=$(@D) $(FRESH)
 data/best_horizon/settings.json: run_best_horizon.py $(LIBRARY)
 	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+# The GAPS/BAPS benchmark's controllers by name (the script's default, every one that runs there, adds adaptive-hedge).
+BENCHMARK_CONTROLLERS := fixed,best-fixed,baps,gaps,gaps-final,self-tuning-lambda,oracle-statistics,plugin-horizon,least-squares,hedge
 data/adaptive_horizon/settings.json: run_adaptive_horizon.py $(LIBRARY)
-	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+	$(PYTHON) $< --controllers=$(BENCHMARK_CONTROLLERS) --out_dir=$(@D) $(FRESH)
 data/adaptive_horizon_1e6/settings.json: run_adaptive_horizon.py $(LIBRARY)
-	$(PYTHON) $< --episode_length=1000000 --out_dir=$(@D) $(FRESH)
+	$(PYTHON) $< --controllers=$(BENCHMARK_CONTROLLERS) --episode_length=1000000 --out_dir=$(@D) $(FRESH)
 
 # The theory's constants read the grid and the curves, and the systems' curves once `make systems` made them.
 SYSTEM_CURVES := data/regret_curve_constrained data/regret_curve_nonlinear data/regret_curve_pendulum

@@ -20,7 +20,7 @@ published "myopic" terminal cost): fixed-<k>, best-fixed and the own rule "boots
 refused unless left at their defaults:
 
     python run_adaptive_horizon.py --predictions=network --system=ltv --terminal_cost=myopic \
-        --controllers=fixed,best-fixed,bootstrap-horizon --horizons=1,2,...,100 --episode_length=100 \
+        --controllers=fixed,best-fixed,bootstrap-horizon --horizons=1..100 --episode_length=100 \
         --system_seed=100 --out_dir=data/adaptive_horizon_network
 
 Any other predictor (``--predictions=file``, a forecaster or predictor class of one's own by import
@@ -42,7 +42,9 @@ One chunk per noise setting, strength and seed (per checkpoint, per entry of a p
 an interrupted run resumes. The chunks are independent tasks: ``--workers=2`` computes them on a
 local Dask cluster of two processes, ``--scheduler=tcp://host:port`` on a running one, with the
 same files (harness/parallel.py); WORKERS = 0 takes one per core when a chunk is estimated to take
-10 s or more (the building's year: ``make building-year``). A controller of one's own is named by
+10 s or more (the building's year: ``make building-year``). CONTROLLERS "all" (the default) stands for
+every controller of the registry that runs on the system and the predictions, recorded by name in
+settings.json. A controller of one's own is named by
 the import path of its class (``--controllers=fixed,mymodule:MyController``, the interface in
 controllers/__init__.py); every controller says itself what it cannot run on, and the script
 refuses it in one line.
@@ -73,8 +75,9 @@ SYSTEM = "double-integrator"  # a system of systems/: time-invariant ones run ev
 NOISE_TYPES = ("disturbance",)  # which data is predicted with error: "disturbance", "none"; "full" on time-varying systems
 NOISE_MODEL = "cumulative"  # "cumulative" (the GAPS/BAPS code's), "iid" (the paper's), "growing:P", "regime"; see noise_models
 NOISE_STRENGTHS = (0.025,)  # eps
-CONTROLLERS = ("fixed", "best-fixed", "baps", "gaps", "gaps-final", "self-tuning-lambda", "oracle-statistics",
-               "plugin-horizon", "least-squares", "hedge")  # "fixed": fixed-<k> for every k of HORIZONS; or module:Class; see controllers
+CONTROLLERS = ("all",)  # "all": every controller of controllers.REGISTRY that runs on this system and these
+# predictions, in its order (settings.json records them by name); "fixed": fixed-<k> for every k of HORIZONS; or
+# module:Class; see controllers
 HORIZONS = tuple(range(8))  # the fixed horizons; the largest is how far the predictions reach
 EPISODE_LENGTH = 10_000  # T, steps
 EPISODES = 1  # episodes per seed, one after another; controllers keep what they learned
@@ -115,6 +118,7 @@ def validate(s):
             if s[name] != globals()[name]:
                 raise config.ConfigError(f"{name}: does not apply with PREDICTIONS {s['PREDICTIONS']!r} (its own axes "
                                          f"label the chunks); leave it at {globals()[name]!r}")
+    s = with_controllers(s)
     try:  # the names, then what each controller says of this system and these predictions
         controllers.check(s["CONTROLLERS"], s["HORIZONS"])
         reason = controllers.refusal(controllers.expand(s["CONTROLLERS"], s["HORIZONS"]), context(s))
@@ -231,6 +235,14 @@ def entries(s):
     """The entries of the predictor's axes, one chunk each: ``{column: value}`` dicts, in order."""
     axes = experiment.prediction_axes(system_settings(s))
     return [dict(zip(axes, values)) for values in itertools.product(*axes.values())]
+
+
+def with_controllers(s):
+    """The settings with "all" in CONTROLLERS replaced by the name of every controller that runs on their system and
+    predictions (``controllers.with_every``; recorded in settings.json, so that a rerun is the same run)."""
+    if "all" not in s["CONTROLLERS"]:
+        return s
+    return dict(s, CONTROLLERS=controllers.with_every(s["CONTROLLERS"], context(s)))
 
 
 def with_checkpoints(s):
@@ -405,8 +417,8 @@ def tables(s):
 
 
 def main(argv=None):
-    s = with_checkpoints(config.configure(globals(), argv, validate, experiment.system_defaults,
-                                          experiment.plug_in_parameters))
+    s = with_controllers(with_checkpoints(config.configure(globals(), argv, validate, experiment.system_defaults,
+                                                           experiment.plug_in_parameters)))
     started = store.now()
     if s["PREDICTIONS"] == "network":
         chunks = {f"train_steps_{steps:06d}": (steps,) for steps in s["TRAIN_CHECKPOINTS"]}

@@ -1,7 +1,8 @@
 """Online controllers that choose a horizon, or a trust in the predictions, as they run: the registry and the interface.
 
 ``--controllers=<name>,...`` names controllers of :data:`REGISTRY` (``fixed`` stands for
-``fixed-<k>`` of every k of HORIZONS) or, for a controller of one's own, the import path of its
+``fixed-<k>`` of every k of HORIZONS, ``all`` for every one that runs on the system and the
+predictions: :func:`with_every`) or, for a controller of one's own, the import path of its
 class, ``--controllers=mypackage.mymodule:MyController`` (importable from ``sys.path`` or the
 current folder, like a system). Each name is one row per episode in the results.
 
@@ -171,9 +172,23 @@ def refusal(names, context):
     for name in names:
         reason = find(name).refuse(name, context)
         if reason is not None:
-            here = [one for one in REGISTRY if find(one).refuse("fixed-0" if one == "fixed" else one, context) is None]
-            return f"CONTROLLERS: {name!r} {reason}; these run here: {', '.join(here)}"
+            return f"CONTROLLERS: {name!r} {reason}; these run here: {', '.join(every(context))}"
     return None
+
+
+def every(context):
+    """The names of :data:`REGISTRY` whose controllers run on ``context``, in its order ("fixed" for every horizon)."""
+    return [name for name in REGISTRY if find(name).refuse("fixed-0" if name == "fixed" else name, context) is None]
+
+
+def with_every(names, context):
+    """CONTROLLERS with the name "all" replaced by :func:`every` controller that runs on ``context``, once each."""
+    out = []
+    for name in names:
+        for one in every(context) if name == "all" else [name]:
+            if one not in out:
+                out.append(one)
+    return tuple(out)
 
 
 def uses(cls, context):

@@ -31,6 +31,8 @@ EPS = 0.025
 # GAPS replayed with its final trusts (its printed results, 4 digits).
 GAPS_RATIOS = (0.83349452, 0.72015505, 0.67238259, 0.68798196, 0.75133283, 0.84549965, 0.95042951)
 PUBLISHED = {"baps": 0.7937, "gaps": 0.7490, "gaps-final": 0.6323}
+BENCHMARK = ("fixed", "best-fixed", "baps", "gaps", "gaps-final", "self-tuning-lambda", "oracle-statistics",
+             "plugin-horizon", "least-squares", "hedge")  # the Makefile's BENCHMARK_CONTROLLERS
 
 
 def _episode(T, eps=EPS, K=7, noise_model="cumulative", seed=0):
@@ -81,7 +83,7 @@ def run_seed(names, horizons, eps, episodes):
 def benchmark():
     """Every controller on the GAPS benchmark, T = 10^4."""
     _, episode = _episode(10_000)
-    names = controllers.expand(run_adaptive_horizon.CONTROLLERS, tuple(range(8)))
+    names = controllers.expand(BENCHMARK, tuple(range(8)))
     outcomes = run_seed(names, tuple(range(8)), EPS, [episode])
     lqr = outcomes["fixed-0"][0].cost
     return {name: out[0].cost / lqr for name, out in outcomes.items()}, episode
@@ -300,7 +302,9 @@ def test_the_script_writes_every_controller_and_resumes(tmp_path):
     done = _run(tmp_path, *args)
     assert done.returncode == 0, done.stderr
     table = pd.read_csv(tmp_path / "results.csv")
-    names = controllers.expand(run_adaptive_horizon.CONTROLLERS, run_adaptive_horizon.HORIZONS)
+    recorded = json.loads((tmp_path / "settings.json").read_text())["settings"]["CONTROLLERS"]
+    assert recorded == [*BENCHMARK, "adaptive-hedge"]  # the default: every controller that runs on the benchmark
+    names = controllers.expand(recorded, run_adaptive_horizon.HORIZONS)
     assert len(table) == len(names) * 2 * 2 * 2
     assert list(table["controller"].unique()) == names
     assert (table["regret"] > 0).all() and not table["diverged"].any()
@@ -474,9 +478,11 @@ def test_the_script_runs_the_paper_system_with_the_controllers_it_has(tmp_path):
     (("--controllers=exp3",), "CONTROLLERS: 'exp3'"),
     (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2", "--controllers=fixed,oracle-statistics"),
      "CONTROLLERS: 'oracle-statistics' needs a time-invariant system"),
-    (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2"), "CONTROLLERS: 'baps' on SYSTEM 'ltv': the closed loop"),
+    (("--system=ltv", "--terminal_cost=myopic", "--horizons=1,2", "--controllers=fixed,baps"),
+     "CONTROLLERS: 'baps' on SYSTEM 'ltv': the closed loop"),
     (("--terminal_cost=myopic",), "TERMINAL_COST: the controllers of a time-invariant system assume 'dare'"),
-    (("--noise_model=decaying:0.5",), "CONTROLLERS: 'oracle-statistics' needs the noise model's error_covariance"),
+    (("--noise_model=decaying:0.5", "--controllers=fixed,oracle-statistics"),
+     "CONTROLLERS: 'oracle-statistics' needs the noise model's error_covariance"),
     (("--noise_types=full", "--noise_model=iid"), "NOISE_TYPES: 'full' is not one of"),
     (("--horizons=0",), "HORIZONS: the largest horizon must be >= 1"),
     (("--episodes=0",), "EPISODES"),

@@ -1,6 +1,7 @@
 """Horizons chosen online on a network's predictions: run_adaptive_horizon.py --predictions=network."""
 
 import json
+import shlex
 import shutil
 import subprocess
 import sys
@@ -90,6 +91,26 @@ def test_the_figure_is_drawn_from_the_folder(tmp_path, network_dir):
     (tmp_path / "a" / "results.csv").write_text("controller\n")
     done = subprocess.run(plot, cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 2 and "results.csv does not match the checksum" in done.stderr, done.stderr
+
+
+def _docstring_commands():
+    """The arguments of every command of run_adaptive_horizon.py's docstring (continued lines joined)."""
+    lines = run_adaptive_horizon.__doc__.replace("\\\n", " ").splitlines()
+    return [shlex.split(line)[2:] for line in lines if line.strip().startswith("python run_adaptive_horizon.py")]
+
+
+@pytest.mark.script
+def test_the_commands_of_the_scripts_docstring_run_as_written(tmp_path, network_dir):
+    """Each with a short episode (the network's: the small one of this module) and a folder of its own."""
+    commands = _docstring_commands()
+    assert len(commands) == 5
+    for i, args in enumerate(commands):
+        short = ([f"--network_dir={network_dir}", f"--episode_length={T}", "--horizons=3,10,20"]
+                 if "--predictions=network" in args else ["--episode_length=50"])
+        done = subprocess.run([sys.executable, "run_adaptive_horizon.py", *args, *short, f"--out_dir={tmp_path / str(i)}"],
+                              cwd=ROOT, capture_output=True, text=True)
+        assert done.returncode == 0, (args, done.stderr)
+        assert (tmp_path / str(i) / "results.csv").is_file()
 
 
 def _interrupt_after_the_first_chunk(argv, monkeypatch):
