@@ -502,6 +502,8 @@ EPISODE_STEP_BYTES = 160  # per episode and step: the gains, the trajectories an
 DRAWN_COPIES = 3  # a block of drawn errors, one seed's draws and the generator's output on their way into it
 RICCATI_SECONDS = (8e-6, 7e-7, 6e-8, 2e-5)  # per episode step, per episode step and window offset, per drawn
 # number, per step of the rollout's loop (python run_ltv_with_param_noise.py, the runs above)
+DARE_SECONDS = 1.4e-3  # per DARE of the "dare" terminal cost (terminal_values: one per distinct data of a window's last
+# step, T in a run of the paper's system): window_gains of ltv_system.make_system(4000, 100, "published") at k = 7
 SOLVE_SECONDS = {"cvxpy": (2.7e-2, 1.1e-3), "dpp": (3.4e-3, 2.6e-4), "ipopt": (3.8e-3, 2.1e-4),
                  "batched": (2.8e-4, 0.0)}  # seconds per window solve, a + b k (docs/speed.md's rates)
 DENSE_BACKENDS = ("cvxpy", "dpp", "ipopt")  # backends that read every window's data at once (receding.dense_episodes)

@@ -204,8 +204,29 @@ def chunk_costs(s, width):
                                    + own_varying.rules_seconds(names, seeds, T, K)
                                    + sum(adaptive_varying.RULE_STEP_SECONDS[n] for n in published) * seeds * T)
         seconds += experiment.OPT_STEP_SECONDS * T
-        once = window[1]  # the sensitivities of the true data: the same for every chunk
+        dares, dares_once = dare_solves(s, names, T, K, layout, columns)
+        seconds += mpc.DARE_SECONDS * dares
+        once = window[1] + mpc.DARE_SECONDS * dares_once  # the sensitivities of the true data: the same for every chunk
     return chunks, nbytes, seconds, once, traces
+
+
+def dare_solves(s, names, T, K, layout, columns):
+    """``(per chunk, once per process)``: the DARE solves of TERMINAL_COST "dare" on a time-varying system's windows
+    (``mpc.terminal_values``: one per distinct data of a window's last step, T per run where errors reach w alone,
+    T per seed where they reach the rest), none with another terminal cost.
+
+    Per episode: every fixed horizon's run, the own rules' runs (and their laws, which hedge reads), hedge's and
+    adaptive-hedge's truncated OPT on the true data. Once: the published rules' sensitivities and the closed loop
+    of the longest horizon that their checks read (``adaptive_varying``).
+    """
+    if s["TERMINAL_COST"] != "dare":
+        return 0, 0
+    predicted = T * (1 if columns <= layout.n else len(s["SEEDS"]))
+    hedges = sum(name in ("hedge", "adaptive-hedge") for name in names)
+    runs = len(s["HORIZONS"]) + sum(name in own_varying.RULE_SECONDS for name in names) * (1 + bool(hedges))
+    published = hedges or any(name in adaptive_varying.RULE_STEP_SECONDS for name in names)
+    once = T * (-(-K * layout.n // adaptive_varying.UNIT_BATCH) + 2) if published else 0
+    return s["EPISODES"] * (runs * predicted + hedges * T), once
 
 
 def validate_network(s):

@@ -77,16 +77,20 @@ def sensitivities(system, k, terminal_cost="myopic", opt=None):
     They depend on the true data alone, not on the predictions: the last ones made are kept for
     the process, so that the chunks of one system (one per forecaster or noise setting) make them once.
     """
-    layout, T = system.layout, system.T
     base = ltv_system.step_data(system)
-    digest = hashlib.sha256(np.ascontiguousarray(base).tobytes())
-    for part in (system.A, system.B, system.w) + ((opt.P, opt.p) if terminal_cost == "oracle" else ()):
-        digest.update(np.ascontiguousarray(part, dtype=float).tobytes())
-    key = (digest.hexdigest(), str(system.variant), int(k), terminal_cost)
+    key = _key(system, base, k, terminal_cost, opt)
     if key not in _LAST:
         _LAST.clear()
         _LAST[key] = _sensitivities(system, base, k, terminal_cost, opt)
     return _LAST[key]
+
+
+def _key(system, base, k, terminal_cost, opt):
+    """What MPC of horizon k on ``system``'s true data ``base`` is made from, as a key of this process's memos."""
+    digest = hashlib.sha256(np.ascontiguousarray(base).tobytes())
+    for part in (system.A, system.B, system.w) + ((opt.P, opt.p) if terminal_cost == "oracle" else ()):
+        digest.update(np.ascontiguousarray(part, dtype=float).tobytes())
+    return digest.hexdigest(), str(system.variant), int(k), terminal_cost
 
 
 def _sensitivities(system, base, k, terminal_cost, opt):
@@ -148,13 +152,24 @@ class _UnitDisturbances:
 
 
 def closed_loop(system, k, terminal_cost="myopic", opt=None):
-    """``F [T, n, n]``: the closed loop ``Ad_t - Bd_t K_t`` of MPC of horizon k on ``system``'s true data."""
-    predictions = ltv_system.Predictions(base=ltv_system.step_data(system), k=k, layout=system.layout)
-    K, _ = mpc.window_gains(predictions, system.variant, terminal_cost, opt)
-    Ad, Bd, _ = ltv_system.discretize(system.A, system.B, system.w, system.variant)
-    return Ad - Bd @ K
+    """``F [T, n, n]``: the closed loop ``Ad_t - Bd_t K_t`` of MPC of horizon k on ``system``'s true data.
+
+    The last one made is kept for the process: each published controller's check, and hedge's for
+    each of its candidates, asks for the same one (with the "dare" terminal cost a DARE per step).
+    """
+    base = ltv_system.step_data(system)
+    key = _key(system, base, k, terminal_cost, opt)
+    if key not in _LOOPS:
+        _LOOPS.clear()
+        predictions = ltv_system.Predictions(base=base, k=k, layout=system.layout)
+        K, _ = mpc.window_gains(predictions, system.variant, terminal_cost, opt)
+        Ad, Bd, _ = ltv_system.discretize(system.A, system.B, system.w, system.variant)
+        _LOOPS[key] = Ad - Bd @ K
+        _LOOPS[key].setflags(write=False)  # shared by every caller in the process
+    return _LOOPS[key]
 
 
+_LOOPS = {}  # the last closed loop made in this process, by the digest of what it is made from
 _CONTRACTIONS = {}  # (digest of F, lags) -> (rho, C), in this process: the same closed loop in every chunk and check
 
 

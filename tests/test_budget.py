@@ -12,6 +12,9 @@ import os
 
 import pytest
 
+import controllers
+from controllers import adaptive_varying
+import experiment
 import mpc
 import run_adaptive_horizon
 import run_assumption_check
@@ -206,3 +209,29 @@ def test_the_adaptive_estimate_counts_the_traces_a_chunk_keeps(argv, tmp_path):
     _, arrays = run_adaptive_horizon.chunk(s, "disturbance", s["NOISE_STRENGTHS"][0])
     kept = sum(a.nbytes for a in arrays.values())
     assert kept <= traces / chunks <= 1.5 * kept
+
+
+@pytest.mark.parametrize("argv", [
+    ["--noise_types=disturbance"],  # the default controllers: every one that runs on the paper's system
+    ["--noise_types=full", "--controllers=fixed,best-fixed,baps,averaged,corrected,hedge", "--episodes=2"]])
+def test_the_adaptive_estimate_counts_the_dares_of_the_dare_terminal_cost(argv, tmp_path, monkeypatch):
+    """``run_adaptive_horizon.dare_solves`` against the DAREs one chunk solves on the paper's system, with errors in w
+    alone (one DARE per step and run) and in all data (one per step, run and seed): most of a chunk's time there."""
+    from scipy import linalg
+
+    solved = []
+    dare = linalg.solve_discrete_are
+    monkeypatch.setattr(linalg, "solve_discrete_are", lambda *args: solved.append(1) or dare(*args))
+    for module, memo in ((adaptive_varying, "_LOOPS"), (adaptive_varying, "_LAST"), (experiment, "_SOLVED")):
+        monkeypatch.setattr(module, memo, {})  # made afresh, as in a new process
+    s = config.configure(vars(run_adaptive_horizon), ["--system=ltv", "--noise_model=iid", "--horizons=1,3,5",
+                                                      "--episode_length=30", "--seeds=200,201", *argv,
+                                                      f"--out_dir={tmp_path}"], lambda s: None,
+                         experiment.system_defaults, experiment.plug_in_parameters)
+    s = run_adaptive_horizon.with_controllers(s)
+    columns, layout = experiment.error_width(run_adaptive_horizon.system_settings(s), s["SEEDS"])
+    names = controllers.expand(s["CONTROLLERS"], s["HORIZONS"])
+    estimate = sum(run_adaptive_horizon.dare_solves(s, names, 30, 5, layout, columns))
+    solved.clear()
+    run_adaptive_horizon.chunk(s, s["NOISE_TYPES"][0], 0.1)
+    assert len(solved) <= estimate <= 1.5 * len(solved)  # the windows at the episode's end share their last step
