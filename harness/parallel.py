@@ -13,8 +13,10 @@ Every run script that sweeps declares two settings that choose where its chunks 
   and ``dask worker`` started from any folder, or dask-jobqueue on Slurm). WORKERS must then be 0:
   the size of a running cluster is that of the workers it was given. Scheduler and workers need the
   packages of requirements.txt, not this repository: its Python files are sent to the workers as
-  the client connects, and the tasks reach the scheduler in a form it reads without them
-  (harness/remote.py). A probe task checks that before any work.
+  the client connects, with the modules of one's own that the run imported from the folder it runs
+  from (a SYSTEM, a forecaster or a controller named by import path: :func:`own_files`), and the
+  tasks reach the scheduler in a form it reads without them (harness/remote.py). A probe task
+  checks that before any work.
 
 A chunk is computed by a module-level function of the run script, ``compute(s, argument)`` or,
 with a bar over solves, ``compute(s, argument, progress)``, that returns ``(table, arrays)``: the
@@ -93,6 +95,26 @@ def repository_files(root=ROOT):
     for package in sorted(init.parent for init in root.glob("*/__init__.py")):
         paths += sorted(path for path in package.rglob("*.py") if "__pycache__" not in path.parts)
     return {path.relative_to(root).as_posix(): path.read_bytes() for path in paths}
+
+
+def own_files(folder=None, root=ROOT):
+    """The Python files of the modules this process imported from ``folder`` (default: the current one), outside the
+    repository ``root``: the plug-ins of one's own named by import path (a SYSTEM, a forecaster, a controller), which
+    the workers of a SCHEDULER are sent with the repository's files. Path relative to ``folder`` -> bytes; a package
+    goes whole."""
+    folder = Path(os.getcwd() if folder is None else folder).resolve()
+    if folder == root or root in folder.parents:
+        return {}
+    paths = []
+    for name, module in list(sys.modules.items()):
+        path = Path(getattr(module, "__file__", None) or "/").resolve()
+        if "." in name or name == "__main__":
+            continue
+        if path.parent == folder and path.suffix == ".py":  # folder/name.py
+            paths.append(path)
+        elif path.name == "__init__.py" and path.parent.parent == folder:  # folder/name/__init__.py
+            paths += [one for one in path.parent.rglob("*.py") if "__pycache__" not in one.parts]
+    return {path.relative_to(folder).as_posix(): path.read_bytes() for path in sorted(set(paths))}
 
 
 def _remote():
@@ -246,7 +268,7 @@ def _connect(s, check):
         raise config.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
                                  f"{CONNECT_TIMEOUT} s ({why}); start one with `dask scheduler`, or give "
                                  "--scheduler= to run without one") from None
-    code = _remote().Code(repository_files())
+    code = _remote().Code({**own_files(), **repository_files()})
     try:
         client.register_plugin(code, name=code.name)  # to every worker now connected and every one that connects
         task = client.submit(*_task(code, probe, (check, s)), key=f"probe-{uuid.uuid4().hex[:8]}", pure=False,
@@ -260,8 +282,10 @@ def _connect(s, check):
         why = f"{type(error).__name__}: {' '.join(str(error).split())[:160]}"
         raise config.ConfigError(f"SCHEDULER: a probe task failed on the cluster of {address} ({why}); start its "
                                  "scheduler and workers with the packages of this repository's requirements.txt "
-                                 f"(pip install -r {ROOT / 'requirements.txt'}), and put a SYSTEM of one's own "
-                                 "into the repository folder, whose modules the workers are sent") from None
+                                 f"(pip install -r {ROOT / 'requirements.txt'}); the workers are sent the "
+                                 "repository's modules and those of one's own in the folder the script runs from: "
+                                 "run it from the folder of a module named there, or install that module on the "
+                                 "workers") from None
     return client, code
 
 

@@ -219,18 +219,43 @@ def test_a_cluster_started_as_documented_from_elsewhere_writes_the_bytes_of_one_
     assert same_files(out, documented_reference)
 
 
+MY_SYSTEM = "from systems.ltv import *  # the built-in LTV system, under another name\n"
+
+
 @pytest.mark.script
-def test_a_system_the_workers_cannot_import_is_refused_in_one_line_before_any_work(tmp_path):
-    """A SYSTEM module in the folder the script runs from, not in the repository: the probe task fails on a worker."""
+def test_a_system_of_ones_own_in_the_folder_the_script_runs_from_is_sent_to_the_workers(tmp_path):
+    """A SYSTEM module in the folder the script runs from, not in the repository: the workers of a running scheduler
+    get it with the repository's modules and write the bytes of one process."""
     from distributed import LocalCluster
 
-    (tmp_path / "my_system.py").write_text("from systems.ltv import *  # the built-in LTV system, under another name\n")
+    (tmp_path / "my_system.py").write_text(MY_SYSTEM)
+    grid = [sys.executable, str(ROOT / GRID[0]), "--system=my_system", "--backend=riccati"]
+    subprocess.run([*grid, "--workers=1", f"--out_dir={tmp_path}/one"], cwd=tmp_path, check=True, timeout=TIMEOUT,
+                   capture_output=True)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
+        result = subprocess.run([*grid, f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}/out"],
+                                cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    assert same_files(tmp_path / "out", tmp_path / "one")
+
+
+@pytest.mark.script
+def test_a_system_the_workers_cannot_import_is_named_in_one_line_before_any_work(tmp_path):
+    """A SYSTEM module found on this process's PYTHONPATH, neither the repository's nor in the folder the script runs
+    from: the probe task fails on a worker, and the line names the module and the way out."""
+    from distributed import LocalCluster
+
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "my_system.py").write_text(MY_SYSTEM)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "lib")}
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                       worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
         result = subprocess.run([sys.executable, str(ROOT / GRID[0]), "--system=my_system", "--backend=riccati",
                                  f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}/out"],
-                                cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+                                cwd=tmp_path, env=env, capture_output=True, text=True, timeout=TIMEOUT)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: SCHEDULER: a probe task failed") and "my_system" in lines[0]
+    assert lines[0].startswith("error: SCHEDULER: a probe task failed") and "'my_system'" in lines[0]
+    assert "run it from the folder of a module named there, or install that module on the workers" in lines[0]
     assert not (tmp_path / "out").exists()
