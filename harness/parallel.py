@@ -229,18 +229,35 @@ class Cluster:
         # closes on Ctrl-C, a worker restarted), and the error with a traceback that a worker logs when its
         # heartbeat finds the scheduler closed first on Ctrl-C or SIGTERM. The run says what happened: a
         # chunk's exception reaches this process as the task's result, a lost chunk is computed again.
-        with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES}):  # deaths of a chunk's workers
-            self._local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       memory_limit=0, env=WORKER_ENV, preload=["harness.parallel"], silence_logs=logging.CRITICAL)
-        self.client = Client(self._local)
+        # Ctrl-C is held back while the cluster starts: the thread that spawns the workers, and so the workers, keep
+        # it blocked for good (a terminal signals every process of the command, and a worker still importing would
+        # print its traceback), and this process takes it once the cluster is whole, which then closes cleanly.
+        # The scheduler's HTTP server (no dashboard) listens on a free loopback port, not on 8787, which another
+        # cluster of the machine may hold.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES}):  # deaths of a chunk's workers
+                self._local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, memory_limit=0,
+                                           env=WORKER_ENV, preload=["harness.parallel"], silence_logs=logging.CRITICAL)
+            self.client = Client(self._local)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def close(self):
-        if self.client is not None:
-            self.client.close()
-            self.client = None
-        if self._local is not None:
-            self._local.close()
-            self._local = None
+        """Close the client and the local cluster; Ctrl-C and SIGTERM meanwhile are ignored, as the run ends anyway
+        (an exit in the middle would leave the cluster's semaphores to the resource tracker's warnings)."""
+        previous = {number: signal.signal(number, signal.SIG_IGN) for number in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if self.client is not None:
+                self.client.close()
+                self.client = None
+            if self._local is not None:
+                self._local.close()
+                self._local = None
+        finally:
+            for number, handler in previous.items():
+                signal.signal(number, handler)
 
     def __enter__(self):
         return self

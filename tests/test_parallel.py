@@ -100,10 +100,18 @@ def test_a_worker_killed_mid_sweep_changes_no_byte(reference, tmp_path):
     assert same_files(tmp_path, reference)
 
 
+def ctrl_c_again_and_again(process):
+    """Ctrl-C, then again every 0.1 s for a second: some of them while the cluster closes."""
+    for _ in range(10):
+        os.killpg(process.pid, signal.SIGINT)
+        time.sleep(0.1)
+
+
 @pytest.mark.parametrize("stop", [
     lambda process: process.send_signal(signal.SIGTERM),  # kill <pid>
     lambda process: os.killpg(process.pid, signal.SIGINT),  # Ctrl-C: every process of the command, workers too
-], ids=["SIGTERM", "Ctrl-C"])
+    ctrl_c_again_and_again,
+], ids=["SIGTERM", "Ctrl-C", "Ctrl-C again"])
 @pytest.mark.script
 def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference, tmp_path, stop):
     process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
@@ -113,12 +121,31 @@ def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference,
     stop(process)
     _, stderr = process.communicate(timeout=TIMEOUT)
     assert process.returncode == 130 and "rerun the same command to resume" in stderr
-    assert "Traceback" not in stderr and "WARNING" not in stderr, stderr
+    assert stderr.rstrip().splitlines()[-1].startswith("interrupted: 1 of 6 chunks"), stderr  # one line, nothing after
+    assert "Traceback" not in stderr and "WARNING" not in stderr and "Warning" not in stderr, stderr
     _, alive = psutil.wait_procs(workers, timeout=60)
     assert alive == [] and not (tmp_path / "sweep.lock").exists() and not (tmp_path / "results.csv").exists()
     rerun = run(GRID, "--workers=2", f"--out_dir={tmp_path}")
     assert "resuming:" in rerun.stdout
     assert same_files(tmp_path, reference)
+
+
+@pytest.mark.script
+def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path):
+    """Ctrl-C as the workers' processes appear, still importing: none of them prints a traceback, the run says
+    how to resume and the cluster closes."""
+    process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
+    deadline = time.monotonic() + TIMEOUT
+    while not worker_processes(process.pid):
+        assert process.poll() is None and time.monotonic() < deadline, "the sweep ended before its workers started"
+        time.sleep(0.02)
+    workers = worker_processes(process.pid)
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=TIMEOUT)
+    lines = [line for line in stderr.splitlines() if line.strip() and "solves on" not in line]  # the bar's lines
+    assert process.returncode == 130 and len(lines) == 1 and lines[0].startswith("interrupted: 0 of 6"), stderr
+    _, alive = psutil.wait_procs(workers, timeout=60)
+    assert alive == []
 
 
 @pytest.mark.script
