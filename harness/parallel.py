@@ -107,9 +107,9 @@ def own_files(folder=None, root=ROOT):
         return {}
     paths = []
     for name, module in list(sys.modules.items()):
-        path = Path(getattr(module, "__file__", None) or "/").resolve()
-        if "." in name or name == "__main__":
+        if "." in name or name == "__main__":  # a top-level module or package; not the script
             continue
+        path = Path(getattr(module, "__file__", None) or "/").resolve()
         if path.parent == folder and path.suffix == ".py":  # folder/name.py
             paths.append(path)
         elif path.name == "__init__.py" and path.parent.parent == folder:  # folder/name/__init__.py
