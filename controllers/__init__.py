@@ -1,7 +1,8 @@
 """Online controllers that choose a horizon, or a trust in the predictions, as they run: the registry and the interface.
 
 ``--controllers=<name>,...`` names controllers of :data:`REGISTRY` (``fixed`` stands for
-``fixed-<k>`` of every k of HORIZONS) or, for a controller of one's own, the import path of its
+``fixed-<k>`` of every k of HORIZONS, ``all`` for every one that runs on the system and the
+predictions: :func:`with_every`) or, for a controller of one's own, the import path of its
 class, ``--controllers=mypackage.mymodule:MyController`` (importable from ``sys.path`` or the
 current folder, like a system). Each name is one row per episode in the results.
 
@@ -244,8 +245,7 @@ def refusal(names, context):
     for name in names:
         reason = refused(name, context)
         if reason is not None:
-            here = [one for one in REGISTRY if refused("fixed-0" if one == "fixed" else one, context) is None]
-            return f"CONTROLLERS: {name!r} {reason}; these run here: {', '.join(here)}"
+            return f"CONTROLLERS: {name!r} {reason}; these run here: {', '.join(every(context))}"
     for name in names:  # once every refuse answered: hedge's candidates are the controllers that run here
         for used in uses(name, find(name), context):
             try:
@@ -274,6 +274,21 @@ def uses(name, cls, context):
     if not (isinstance(got, (tuple, list)) and all(isinstance(one, str) for one in got)):
         raise config.ConfigError(f"CONTROLLERS {name!r}: its USES must be a tuple of controller names, got {got!r}")
     return tuple(got)
+
+
+def every(context):
+    """The names of :data:`REGISTRY` whose controllers run on ``context``, in its order ("fixed" for every horizon)."""
+    return [name for name in REGISTRY if refused("fixed-0" if name == "fixed" else name, context) is None]
+
+
+def with_every(names, context):
+    """CONTROLLERS with the name "all" replaced by :func:`every` controller that runs on ``context``, once each."""
+    out = []
+    for name in names:
+        for one in every(context) if name == "all" else [name]:
+            if one not in out:
+                out.append(one)
+    return tuple(out)
 
 
 def classes(names, context):

@@ -13,8 +13,10 @@ Every run script that sweeps declares two settings that choose where its chunks 
   and ``dask worker`` started from any folder, or dask-jobqueue on Slurm). WORKERS must then be 0:
   the size of a running cluster is that of the workers it was given. Scheduler and workers need the
   packages of requirements.txt, not this repository: its Python files are sent to the workers as
-  the client connects, and the tasks reach the scheduler in a form it reads without them
-  (harness/remote.py). A probe task checks that before any work.
+  the client connects, with the modules of one's own that the run imported from the folder it runs
+  from (a SYSTEM, a forecaster or a controller named by import path: :func:`own_files`), and the
+  tasks reach the scheduler in a form it reads without them (harness/remote.py). A probe task
+  checks that before any work.
 
 A chunk is computed by a module-level function of the run script, ``compute(s, argument)`` or,
 with a bar over solves, ``compute(s, argument, progress)``, that returns ``(table, arrays)``: the
@@ -93,6 +95,26 @@ def repository_files(root=ROOT):
     for package in sorted(init.parent for init in root.glob("*/__init__.py")):
         paths += sorted(path for path in package.rglob("*.py") if "__pycache__" not in path.parts)
     return {path.relative_to(root).as_posix(): path.read_bytes() for path in paths}
+
+
+def own_files(folder=None, root=ROOT):
+    """The Python files of the modules this process imported from ``folder`` (default: the current one), outside the
+    repository ``root``: the plug-ins of one's own named by import path (a SYSTEM, a forecaster, a controller), which
+    the workers of a SCHEDULER are sent with the repository's files. Path relative to ``folder`` -> bytes; a package
+    goes whole."""
+    folder = Path(os.getcwd() if folder is None else folder).resolve()
+    if folder == root or root in folder.parents:
+        return {}
+    paths = []
+    for name, module in list(sys.modules.items()):
+        if "." in name or name == "__main__":  # a top-level module or package; not the script
+            continue
+        path = Path(getattr(module, "__file__", None) or "/").resolve()
+        if path.parent == folder and path.suffix == ".py":  # folder/name.py
+            paths.append(path)
+        elif path.name == "__init__.py" and path.parent.parent == folder:  # folder/name/__init__.py
+            paths += [one for one in path.parent.rglob("*.py") if "__pycache__" not in one.parts]
+    return {path.relative_to(folder).as_posix(): path.read_bytes() for path in sorted(set(paths))}
 
 
 def _remote():
@@ -207,18 +229,35 @@ class Cluster:
         # closes on Ctrl-C, a worker restarted), and the error with a traceback that a worker logs when its
         # heartbeat finds the scheduler closed first on Ctrl-C or SIGTERM. The run says what happened: a
         # chunk's exception reaches this process as the task's result, a lost chunk is computed again.
-        with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES}):  # deaths of a chunk's workers
-            self._local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       memory_limit=0, env=WORKER_ENV, preload=["harness.parallel"], silence_logs=logging.CRITICAL)
-        self.client = Client(self._local)
+        # Ctrl-C is held back while the cluster starts: the thread that spawns the workers, and so the workers, keep
+        # it blocked for good (a terminal signals every process of the command, and a worker still importing would
+        # print its traceback), and this process takes it once the cluster is whole, which then closes cleanly.
+        # The scheduler's HTTP server (no dashboard) listens on a free loopback port, not on 8787, which another
+        # cluster of the machine may hold.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES}):  # deaths of a chunk's workers
+                self._local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, memory_limit=0,
+                                           env=WORKER_ENV, preload=["harness.parallel"], silence_logs=logging.CRITICAL)
+            self.client = Client(self._local)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def close(self):
-        if self.client is not None:
-            self.client.close()
-            self.client = None
-        if self._local is not None:
-            self._local.close()
-            self._local = None
+        """Close the client and the local cluster; Ctrl-C and SIGTERM meanwhile are ignored, as the run ends anyway
+        (an exit in the middle would leave the cluster's semaphores to the resource tracker's warnings)."""
+        previous = {number: signal.signal(number, signal.SIG_IGN) for number in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if self.client is not None:
+                self.client.close()
+                self.client = None
+            if self._local is not None:
+                self._local.close()
+                self._local = None
+        finally:
+            for number, handler in previous.items():
+                signal.signal(number, handler)
 
     def __enter__(self):
         return self
@@ -246,7 +285,7 @@ def _connect(s, check):
         raise config.ConfigError(f"SCHEDULER: cannot reach a Dask scheduler at {address!r} within "
                                  f"{CONNECT_TIMEOUT} s ({why}); start one with `dask scheduler`, or give "
                                  "--scheduler= to run without one") from None
-    code = _remote().Code(repository_files())
+    code = _remote().Code({**own_files(), **repository_files()})
     try:
         client.register_plugin(code, name=code.name)  # to every worker now connected and every one that connects
         task = client.submit(*_task(code, probe, (check, s)), key=f"probe-{uuid.uuid4().hex[:8]}", pure=False,
@@ -260,8 +299,10 @@ def _connect(s, check):
         why = f"{type(error).__name__}: {' '.join(str(error).split())[:160]}"
         raise config.ConfigError(f"SCHEDULER: a probe task failed on the cluster of {address} ({why}); start its "
                                  "scheduler and workers with the packages of this repository's requirements.txt "
-                                 f"(pip install -r {ROOT / 'requirements.txt'}), and put a SYSTEM of one's own "
-                                 "into the repository folder, whose modules the workers are sent") from None
+                                 f"(pip install -r {ROOT / 'requirements.txt'}); the workers are sent the "
+                                 "repository's modules and those of one's own in the folder the script runs from: "
+                                 "run it from the folder of a module named there, or install that module on the "
+                                 "workers") from None
     return client, code
 
 

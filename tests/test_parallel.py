@@ -100,10 +100,18 @@ def test_a_worker_killed_mid_sweep_changes_no_byte(reference, tmp_path):
     assert same_files(tmp_path, reference)
 
 
+def ctrl_c_again_and_again(process):
+    """Ctrl-C, then again every 0.1 s for a second: some of them while the cluster closes."""
+    for _ in range(10):
+        os.killpg(process.pid, signal.SIGINT)
+        time.sleep(0.1)
+
+
 @pytest.mark.parametrize("stop", [
     lambda process: process.send_signal(signal.SIGTERM),  # kill <pid>
     lambda process: os.killpg(process.pid, signal.SIGINT),  # Ctrl-C: every process of the command, workers too
-], ids=["SIGTERM", "Ctrl-C"])
+    ctrl_c_again_and_again,
+], ids=["SIGTERM", "Ctrl-C", "Ctrl-C again"])
 @pytest.mark.script
 def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference, tmp_path, stop):
     process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
@@ -113,12 +121,31 @@ def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference,
     stop(process)
     _, stderr = process.communicate(timeout=TIMEOUT)
     assert process.returncode == 130 and "rerun the same command to resume" in stderr
-    assert "Traceback" not in stderr and "WARNING" not in stderr, stderr
+    assert stderr.rstrip().splitlines()[-1].startswith("interrupted: 1 of 6 chunks"), stderr  # one line, nothing after
+    assert "Traceback" not in stderr and "WARNING" not in stderr and "Warning" not in stderr, stderr
     _, alive = psutil.wait_procs(workers, timeout=60)
     assert alive == [] and not (tmp_path / "sweep.lock").exists() and not (tmp_path / "results.csv").exists()
     rerun = run(GRID, "--workers=2", f"--out_dir={tmp_path}")
     assert "resuming:" in rerun.stdout
     assert same_files(tmp_path, reference)
+
+
+@pytest.mark.script
+def test_ctrl_c_while_the_local_cluster_starts_is_one_line(tmp_path):
+    """Ctrl-C as the workers' processes appear, still importing: none of them prints a traceback, the run says
+    how to resume and the cluster closes."""
+    process = start(GRID, "--workers=2", f"--out_dir={tmp_path}")
+    deadline = time.monotonic() + TIMEOUT
+    while not worker_processes(process.pid):
+        assert process.poll() is None and time.monotonic() < deadline, "the sweep ended before its workers started"
+        time.sleep(0.02)
+    workers = worker_processes(process.pid)
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=TIMEOUT)
+    lines = [line for line in stderr.splitlines() if line.strip() and "solves on" not in line]  # the bar's lines
+    assert process.returncode == 130 and len(lines) == 1 and lines[0].startswith("interrupted: 0 of 6"), stderr
+    _, alive = psutil.wait_procs(workers, timeout=60)
+    assert alive == []
 
 
 @pytest.mark.script
@@ -219,18 +246,43 @@ def test_a_cluster_started_as_documented_from_elsewhere_writes_the_bytes_of_one_
     assert same_files(out, documented_reference)
 
 
+MY_SYSTEM = "from systems.ltv import *  # the built-in LTV system, under another name\n"
+
+
 @pytest.mark.script
-def test_a_system_the_workers_cannot_import_is_refused_in_one_line_before_any_work(tmp_path):
-    """A SYSTEM module in the folder the script runs from, not in the repository: the probe task fails on a worker."""
+def test_a_system_of_ones_own_in_the_folder_the_script_runs_from_is_sent_to_the_workers(tmp_path):
+    """A SYSTEM module in the folder the script runs from, not in the repository: the workers of a running scheduler
+    get it with the repository's modules and write the bytes of one process."""
     from distributed import LocalCluster
 
-    (tmp_path / "my_system.py").write_text("from systems.ltv import *  # the built-in LTV system, under another name\n")
+    (tmp_path / "my_system.py").write_text(MY_SYSTEM)
+    grid = [sys.executable, str(ROOT / GRID[0]), "--system=my_system", "--backend=riccati"]
+    subprocess.run([*grid, "--workers=1", f"--out_dir={tmp_path}/one"], cwd=tmp_path, check=True, timeout=TIMEOUT,
+                   capture_output=True)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                      worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
+        result = subprocess.run([*grid, f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}/out"],
+                                cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+    assert result.returncode == 0, result.stderr
+    assert same_files(tmp_path / "out", tmp_path / "one")
+
+
+@pytest.mark.script
+def test_a_system_the_workers_cannot_import_is_named_in_one_line_before_any_work(tmp_path):
+    """A SYSTEM module found on this process's PYTHONPATH, neither the repository's nor in the folder the script runs
+    from: the probe task fails on a worker, and the line names the module and the way out."""
+    from distributed import LocalCluster
+
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "my_system.py").write_text(MY_SYSTEM)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "lib")}
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                       worker_dashboard_address="127.0.0.1:0") as cluster:  # every port on the loopback address
         result = subprocess.run([sys.executable, str(ROOT / GRID[0]), "--system=my_system", "--backend=riccati",
                                  f"--scheduler={cluster.scheduler_address}", f"--out_dir={tmp_path}/out"],
-                                cwd=tmp_path, capture_output=True, text=True, timeout=TIMEOUT)
+                                cwd=tmp_path, env=env, capture_output=True, text=True, timeout=TIMEOUT)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: SCHEDULER: a probe task failed") and "my_system" in lines[0]
+    assert lines[0].startswith("error: SCHEDULER: a probe task failed") and "'my_system'" in lines[0]
+    assert "run it from the folder of a module named there, or install that module on the workers" in lines[0]
     assert not (tmp_path / "out").exists()
