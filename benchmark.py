@@ -334,7 +334,7 @@ def adaptive_controllers(T):
         print(f"  {name}: {seconds:.2f} s")
     # hedge's own overhead: its learner and closed loop over the candidates' runs above (not the candidates')
     f = np.stack([episode.fixed_run(k)[2] for k in run_adaptive_horizon.HORIZONS]
-                 + [hedge.plant_feedforward(episode, outcomes[name].u) for name in alone if name != "oracle-statistics"])
+                 + [hedge.plant_feedforward(episode, outcomes[name]) for name in alone if name != "oracle-statistics"])
     t0 = time.perf_counter()
     hedge.hedge_plant(episode, f, np.zeros(len(f) + hedge.STATE))
     seconds = time.perf_counter() - t0

@@ -64,7 +64,7 @@ SOLVERS = {
 }
 BACKENDS = ("riccati",) + tuple(SOLVERS)
 TERMINAL_COSTS = ("myopic", "zero", "dare", "oracle")
-DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged
+DIVERGENCE_FACTOR = 1e6  # an episode whose cost exceeds this multiple of OPT's is diverged (diverged)
 OPT_TOLERANCE = 1e-6  # an episode cheaper than OPT by more than this times (1 + |cost(OPT)|) makes OPT suspect
 ENTRY_PATH_2X2 = True  # riccati_step runs on 2x2 entries for n = m = 2 (benchmark.py times it against the general path)
 
@@ -450,6 +450,13 @@ def run_mpc(system, predictions, backend="riccati", progress=False, terminal_cos
     return Rollout(x=x, u=u, terminal_published=terminal, inaccurate_solves=inaccurate, failed_solves=failed)
 
 
+def diverged_costs(cost, opt_cost):
+    """Whether episodes of true ``cost`` (any shape) diverged: a cost that is not finite or above
+    :data:`DIVERGENCE_FACTOR` times OPT's. The one definition of every bench's ``diverged`` flag."""
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(cost) | (cost > DIVERGENCE_FACTOR * opt_cost)
+
+
 def evaluate(system, opt, rollout):
     """Costs, both regrets, both per-step errors and the divergence flag (arrays of batch shape).
 
@@ -473,7 +480,7 @@ def evaluate(system, opt, rollout):
             e = np.full(u.shape[:-1], np.nan)
         else:
             e = np.linalg.norm(u - (-(opt.K @ x[..., :-1, :, None])[..., 0] - opt.kff), axis=-1)
-        diverged = ~np.isfinite(cost) | (cost > DIVERGENCE_FACTOR * opt.cost)
+        diverged = diverged_costs(cost, opt.cost)
         opt_failed = not np.isfinite(opt.cost)  # OPT has no solution: regret is undefined (NaN)
         return {
             "cost": cost,

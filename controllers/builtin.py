@@ -430,7 +430,7 @@ class Hedge(ByKind):
     def _feedforwards(self, episode, played):
         """``f [C, T, m]``: every candidate's feedforward on the plant (``u = -K_lqr x + f``)."""
         return np.stack([episode.fixed_run(int(name[len("fixed-"):]))[2] if name.startswith("fixed-")
-                         else hedge.plant_feedforward(episode, played[name].u) for name in self.candidates])
+                         else hedge.plant_feedforward(episode, played[name]) for name in self.candidates])
 
     def _plant_outcome(self, episode, played, x, u, chosen, truncation):
         """The plant's outcome: the horizon of the heaviest candidate at every trace time, the columns."""

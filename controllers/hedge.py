@@ -344,11 +344,11 @@ def guarantee(state, C, D, T):
 # --- the time-invariant plant (controllers.plant) ------------------------------------------------
 
 
-def plant_feedforward(episode, u):
-    """``f [T, m]`` with ``u_t = -K_lqr x_t + f_t`` along the closed loop of the inputs ``u`` (any plant controller)."""
-    p = episode.plant
-    x = plant_module.rollout(p.A, u @ p.B.T + episode.w)
-    return u + x[:-1] @ p.K.T
+def plant_feedforward(episode, outcome):
+    """``f [T, m]`` with ``u_t = -K_lqr x_t + f_t`` of a plant controller's ``outcome`` (``plant.Outcome``): from the
+    states and inputs of its own closed loop, never from its inputs replayed through the open loop (whose round-off
+    grows as A's powers: on an open-loop unstable plant, as 2^t at spectral radius 2)."""
+    return outcome.u + outcome.x[:-1] @ episode.plant.K.T
 
 
 def opt_feedforward(episode, D):

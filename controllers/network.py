@@ -58,7 +58,7 @@ def trajectory_metrics(system, opt, x, u):
     """:func:`gains_metrics` of the true closed loop ``x [..., T+1, n]``, ``u [..., T, m]``."""
     with np.errstate(over="ignore", invalid="ignore"):
         cost = ltv_system.trajectory_cost(system, x, u)
-        diverged = ~np.isfinite(cost) | (cost > mpc.DIVERGENCE_FACTOR * opt.cost)
+        diverged = mpc.diverged_costs(cost, opt.cost)
         return {"cost": cost, "regret": cost - opt.cost, "diverged": diverged}
 
 

@@ -33,6 +33,7 @@ from scipy.linalg import solve_discrete_are
 
 import controllers
 import ltv_system
+import mpc
 
 TRACE_POINTS = 200  # times at which a row's chosen horizon and trusts are kept (results' arrays)
 # Memory and time of the controllers of a time-invariant system, estimates for the budget check
@@ -349,7 +350,7 @@ class Bench:
             rows.append(controllers.row(name, {
                 "controller": name, **self.context.labels, "seed": seed, "episode": e, "cost": cost,
                 "cost_vs_lqr": cost / self.lqr, "opt_cost": self.opt, "regret": cost - self.opt,
-                "diverged": not np.isfinite(cost)}, outcome.extra))
+                "diverged": bool(mpc.diverged_costs(cost, self.opt))}, outcome.extra))
             traces.append({"time": times, "horizon": outcome.horizon, "trust": outcome.trust})
         return rows, traces
 

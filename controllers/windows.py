@@ -113,7 +113,7 @@ class Bench:
         with np.errstate(over="ignore", invalid="ignore"):
             cost = ltv_system.trajectory_cost(self.system, x, u)
             metrics = {"cost": cost, "opt_cost": np.full(cost.shape, self.opt.cost), "regret": cost - self.opt.cost,
-                       "diverged": ~np.isfinite(cost) | (cost > mpc.DIVERGENCE_FACTOR * self.opt.cost)}
+                       "diverged": mpc.diverged_costs(cost, self.opt.cost)}
             if self.period:
                 metrics["period_cost"] = ltv_system.period_costs(self.system, x, u, self.period)
         return metrics

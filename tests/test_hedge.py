@@ -21,6 +21,7 @@ import controllers
 from controllers import hedge, plant
 import experiment
 import ltv_system as ls
+from metrics import suite
 import mpc
 from predictions import noise_models
 from systems import double_integrator as di
@@ -129,6 +130,56 @@ def test_the_compiled_plant_path_equals_the_step_by_step_rule_on_the_same_plant_
     np.testing.assert_allclose(u_slow[0], u_fast, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(learner.state[0], fast_state, rtol=1e-9, atol=1e-12)
     assert abs(truncation[0]) < 1e-6 * (cost_fast - opt.cost)
+
+
+def _unstable_episode(A, B, T, seed=0):
+    """An episode of the time-invariant plant ``x+ = A x + B u + w`` (Q = R = I, the DARE terminal cost, w ~ N(0, I)),
+    open-loop unstable, with predictions of w to 7 lookaheads erring by N(0, 0.5^2)."""
+    n, m = B.shape
+    Q, R = np.eye(n), np.eye(m)
+    P = plant.Plant(A, B, Q, R).P
+    rng = np.random.default_rng(seed)
+    w = rng.normal(size=(T, n))
+    system = ls.LTVSystem(Q=np.concatenate([np.broadcast_to(Q, (T, n, n)), P[None]]), R=np.broadcast_to(R, (T, m, m)),
+                          xbar=np.zeros((T + 1, n)), A=np.broadcast_to(A, (T, n, n)), B=np.broadcast_to(B, (T, n, m)),
+                          w=w, variant="paper-text", system_seed=seed)
+    steps = np.arange(T)[:, None] + np.arange(7)[None, :]
+    what = np.where((steps < T)[..., None], w[np.minimum(steps, T - 1)] + 0.5 * rng.normal(size=(T, 7, n)), 0.0)
+    return system, plant.Episode(plant.Plant.of(system), system.w, what)
+
+
+UNSTABLE = {"scalar, 2": (np.array([[2.0]]), np.array([[1.0]])),
+            "two states, 3": (np.array([[3.0, 1.0], [0.0, 0.5]]), np.array([[1.0], [0.5]]))}
+
+
+@pytest.mark.parametrize("plant_name", UNSTABLE)
+def test_on_an_open_loop_unstable_plant_a_candidates_feedforward_is_that_of_its_own_closed_loop(plant_name):
+    """At spectral radius 2 and 3 and T = 10^4 (where inputs replayed through the open loop lose every digit after
+    about 50 and 35 steps) the feedforward hedge reads of a candidate is its own, to round-off."""
+    _, episode = _unstable_episode(*UNSTABLE[plant_name], 10**4)
+    assert np.abs(np.linalg.eigvals(episode.plant.A)).max() >= 2.0
+    for k in (0, 3, 7):
+        f = hedge.plant_feedforward(episode, plant.Fixed(k, 7, None).run(episode))
+        exact = episode.fixed_run(k)[2]
+        np.testing.assert_allclose(f, exact, rtol=0, atol=1e-9 * max(np.abs(exact).max(), 1.0))
+
+
+@pytest.mark.parametrize("plant_name", UNSTABLE)
+def test_on_an_open_loop_unstable_plant_the_compiled_rule_equals_the_step_by_step_one_at_t_1e4(plant_name):
+    """hedge on the plant (its compiled loop, the candidates' feedforwards read from their outcomes) against the
+    step-by-step rule on the same plant as a time-varying system (every candidate's law from its known feedforward)."""
+    system, episode = _unstable_episode(*UNSTABLE[plant_name], 10**4)
+    opt = mpc.solve_opt(system)
+    horizons = (0, 1, 3, 7)
+    f = np.stack([hedge.plant_feedforward(episode, plant.Fixed(k, 7, None).run(episode)) for k in horizons])
+    state = np.zeros(len(horizons) + hedge.STATE)
+    _, u_fast, cost, _, _ = hedge.hedge_plant(episode, f, state)
+    K = np.broadcast_to(episode.plant.K, (1, len(horizons), system.T) + episode.plant.K.shape)
+    exact = _fixed(episode, horizons)
+    learner = hedge.Learner(1, len(horizons))
+    _, u_slow, _, _, _ = hedge.hedge_laws(system, opt, K, -exact[None], learner, terminal_cost="dare")
+    np.testing.assert_allclose(u_fast, u_slow[0], rtol=0, atol=1e-8 * np.abs(u_slow).max())
+    assert np.isfinite(cost) and cost < min(episode.fixed_cost(k) for k in horizons) * 1.05
 
 
 def _delayed(losses, D):
@@ -286,6 +337,59 @@ def test_hedge_runs_on_the_papers_system_and_is_refused_where_it_cannot_propose_
     assert result.returncode != 0
     assert "CONTROLLERS: 'hedge' on a time-varying system proposes the candidates' affine laws" in result.stderr
     assert not (tmp_path / "no").exists()
+
+
+# The open-loop unstable scalar plant x+ = 2x + u + w (Q = R = 1, the DARE terminal cost), a system module and a
+# forecaster of one's own, written outside the repository.
+UNSTABLE_SYSTEM = '''
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+import ltv_system
+import mpc
+from systems.unconstrained import columns, run_online, solve_opt
+
+BACKENDS = mpc.BACKENDS
+DEFAULTS = {"SYSTEM_SEED": 0, "SEEDS": (0,)}
+
+
+def make_system(s, T):
+    A, B, Q, R = (np.array([[v]]) for v in (2.0, 1.0, 1.0, 1.0))
+    P = solve_discrete_are(A, B, Q, R)
+    w = np.random.default_rng(s["SYSTEM_SEED"]).normal(size=(T, 1))
+    return ltv_system.LTVSystem(Q=np.concatenate([np.broadcast_to(Q, (T, 1, 1)), P[None]]),
+                                R=np.broadcast_to(R, (T, 1, 1)), xbar=np.zeros((T + 1, 1)),
+                                A=np.broadcast_to(A, (T, 1, 1)), B=np.broadcast_to(B, (T, 1, 1)), w=w,
+                                variant="paper-text", system_seed=s["SYSTEM_SEED"])
+'''
+NOISY_FORECAST = '''
+import numpy as np
+
+
+def forecast(system, k):
+    T, n = system.w.shape
+    steps = np.minimum(np.arange(T)[:, None] + np.arange(k)[None, :], T - 1)
+    return {"w": system.w[steps] + 0.5 * np.random.default_rng(7).normal(size=(T, k, n))}
+'''
+
+
+@pytest.mark.script
+@pytest.mark.parametrize("T", [400, 10**4])
+def test_on_an_open_loop_unstable_plant_of_ones_own_hedge_holds_its_bound_and_is_near_the_best(tmp_path, T):
+    (tmp_path / "unstable.py").write_text(UNSTABLE_SYSTEM)
+    (tmp_path / "noisy.py").write_text(NOISY_FORECAST)
+    names = "fixed,baps,gaps,self-tuning-lambda,plugin-horizon,least-squares,hedge,adaptive-hedge"
+    done = subprocess.run([sys.executable, str(SCRIPT), "--system=unstable", "--predictions=noisy:forecast",
+                           f"--controllers={names}", "--horizons=0,1,2,3,5,8,12", f"--episode_length={T}",
+                           "--out_dir=out"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    table = pd.read_csv(tmp_path / "out" / "results.csv").set_index("controller")
+    assert not table["diverged"].any()
+    for rule, bound in suite.RULES.items():  # the guarantee as make suite checks it, and the cost against the best
+        row = table.loc[rule]
+        assert row["regret"] <= row["hedge_mixed"] * (1 + 1e-9) and row["hedge_mixed"] <= row[bound] * (1 + 1e-9)
+        best = table.drop(index=list(suite.RULES))["cost"].min()
+        assert row["cost"] <= 1.05 * best, (rule, row["cost"], best)
 
 
 def test_hedges_candidates_are_those_that_run_on_the_context():
