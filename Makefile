@@ -7,7 +7,7 @@
 # (--fresh=True); one that was interrupted resumes. The long studies' settings are presets/*.txt.
 PYTHON := .venv/bin/python
 
-.PHONY: figures data systems adaptive asymptotics building building-year suite compute docs test test-fast benchmark clean
+.PHONY: figures data systems adaptive asymptotics building building-year suite instances compute docs test test-fast benchmark clean
 
 .venv/installed: requirements.txt
 	python3 -m venv .venv
@@ -200,6 +200,15 @@ figures/.plot_suite: plot_suite.py $(LIBRARY) $(SUITE:%=data/suite_%/settings.js
 	$(PYTHON) $<
 	$(STAMP)
 suite: figures/.plot_suite
+
+# --- random instances that judge hedge (not part of `figures`) ---------------------------------
+
+# hedge, adaptive-hedge and every online candidate on the 200 random instances of the claim seeds 1000..1199
+# (run_instances.py's default; its DEV seeds 0..49: --instances=0..49), a worker per core: the distribution of their
+# cost over the best single online candidate (summary.csv) and every instance above 1.05 x with its cause (above.csv).
+data/instances/settings.json: run_instances.py run_adaptive_horizon.py $(LIBRARY)
+	$(PYTHON) $< --out_dir=$(@D) $(FRESH)
+instances: data/instances/settings.json
 
 # --- compute as a cost (not part of `figures`) -------------------------------------------------
 

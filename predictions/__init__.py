@@ -52,7 +52,9 @@ The built-in predictors:
 - ``step-errors`` (``untrusted.StepErrors``): one Gaussian error per predicted step of w, the same in
   every solve, for every sigma of ERROR_STDS (Li et al., SIGMETRICS 2022, self-tuning lambda-confident control);
 - ``attack`` (``untrusted.MidEpisodeAttack``): exact predictions of w but on two solves in five of the
-  middle third of the episode, corrupted by errors of norm ATTACK_NORMS (Li, LAC, 2025).
+  middle third of the episode, corrupted by errors of norm ATTACK_NORMS (Li, LAC, 2025);
+- ``random-instance`` (``random_instance.RandomInstancePredictor``): for SYSTEM "random-instance",
+  predictions of a kind (noise models, biased, revised, persistence, attack) drawn from its INSTANCE.
 
 Adding a built-in predictor is one module in this folder and one line below.
 """
@@ -71,6 +73,7 @@ REGISTRY = {  # name -> import path of its class
     "weather": "predictions.weather:WeatherPredictor",
     "step-errors": "predictions.untrusted:StepErrors",
     "attack": "predictions.untrusted:MidEpisodeAttack",
+    "random-instance": "predictions.random_instance:RandomInstancePredictor",
 }
 
 

@@ -61,6 +61,7 @@ REGISTRY = {  # name -> import path of its module
     "ev-charging": "systems.ev_charging",  # Li et al. 2022
     "lac-tracking": "systems.lac_tracking",  # Li 2025 (LAC)
     "slow-target": "systems.slow_target",  # after Tsiamis et al. 2024 (PLOT)
+    "random-instance": "systems.random_instance",  # a random plant and disturbance of a seed (run_instances.py)
 }
 FUNCTIONS = ("make_system", "solve_opt", "run_online", "columns")
 INTERFACE = ("BACKENDS",) + FUNCTIONS  # the parts every system module has

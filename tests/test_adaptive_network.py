@@ -208,7 +208,7 @@ def test_the_applied_gains_are_those_of_the_horizon_in_force():
     (("--controllers=averaged",), "CONTROLLERS: 'averaged' does not run on a network's predictions; these run here: fixed, best-fixed, bootstrap-horizon, hedge"),
     (("--train_checkpoints=20",), "TRAIN_CHECKPOINTS: [20] are not checkpoints of"),
     (("--predictions=oracle",), "PREDICTIONS: 'oracle' is neither a built-in predictor "
-                                "(noise, file, network, weather, step-errors, attack)"),
+                                "(noise, file, network, weather, step-errors, attack, random-instance)"),
 ])
 @pytest.mark.script
 def test_bad_network_settings_are_refused_in_one_line(tmp_path, network_dir, args, message):

@@ -131,7 +131,7 @@ def _refused(capsys, main, argv):
     (["--predictions=no_such_module:f"], "PREDICTIONS: cannot import 'no_such_module' of 'no_such_module:f': importing "
                                          "it raised ModuleNotFoundError"),
     (["--predictions=persistence"], "PREDICTIONS: 'persistence' is neither a built-in predictor "
-                                    "(noise, file, network, weather, step-errors, attack)"),
+                                    "(noise, file, network, weather, step-errors, attack, random-instance)"),
     (["--predictions=examples.forecasters:WEIGHTS"], "is a tuple, not a predictor class or a forecaster function"),
     (["--predictions=examples.forecasters:nothing"], "the module examples.forecasters has no 'nothing'"),
     (["--predictions=examples.forecasters:persistence", "--seeds=200,201"],

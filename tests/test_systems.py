@@ -28,14 +28,16 @@ def run(*args, cwd=ROOT):
 
 def test_registry_lists_every_built_in_system_and_each_has_the_interface():
     assert list(systems.REGISTRY) == ["ltv", "ltv-constrained", "nonlinear", "pendulum", "double-integrator",
-                                      "building", "robot-tracking", "ev-charging", "lac-tracking", "slow-target"]
+                                      "building", "robot-tracking", "ev-charging", "lac-tracking", "slow-target",
+                                      "random-instance"]
     dimensions = {"ltv": (2, 2), "ltv-constrained": (2, 2), "nonlinear": (2, 2), "pendulum": (2, 1),
                   "double-integrator": (4, 2), "building": (2, 1), "robot-tracking": (4, 2), "ev-charging": (10, 10),
-                  "lac-tracking": (4, 2), "slow-target": (4, 2)}
+                  "lac-tracking": (4, 2), "slow-target": (4, 2), "random-instance": (4, 3)}
     for name in systems.REGISTRY:
         module = experiment.system_module({"SYSTEM": name})
         assert module.__name__ == systems.REGISTRY[name]
-        s = {"SYSTEM": name, "SYSTEM_SEED": 100, "VARIANT": "published", "START_DAY": 14, "DRIFT": 0.5}
+        s = {"SYSTEM": name, "SYSTEM_SEED": 100, "VARIANT": "published", "START_DAY": 14, "DRIFT": 0.5,
+             "INSTANCE": 0}
         assert experiment.dimensions(s) == dimensions[name]  # from the data
     assert experiment.system_module({"SYSTEM": "examples.two_rooms"}) is two_rooms
 
@@ -227,7 +229,8 @@ def test_the_built_in_parameters_are_those_each_system_uses():
                 for name in systems.REGISTRY}
     assert declared == {"ltv": (), "ltv-constrained": ("U_MAX", "X_MAX"), "nonlinear": ("U_MAX", "GAMMA"),
                         "pendulum": ("U_MAX",), "double-integrator": (), "building": ("U_MAX", "START_DAY"),
-                        "robot-tracking": (), "ev-charging": (), "lac-tracking": (), "slow-target": ("DRIFT",)}
+                        "robot-tracking": (), "ev-charging": (), "lac-tracking": (), "slow-target": ("DRIFT",),
+                        "random-instance": ("INSTANCE",)}
 
 
 def test_opt_of_a_system_of_ones_own_through_the_offline_script(tmp_path):
