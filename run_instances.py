@@ -26,8 +26,9 @@ the distribution over the instances of its cost over the best single online cand
 ``metrics.suite.ratios``: median, 90th percentile, worst, the shares within 1.05 and 1.2, the median
 of the instances with T >= 10 D, the instances where it diverged and the candidates' diverged
 episodes), above.csv (every instance where a rule costs more than 1.05 x the best, with its cause:
-T / D, the delay price ``hedge_delay_price`` and the gaps ``hedge_gaps`` of its last episode, each
-also as a share of its regret summed over the episodes, and the best candidate), settings.json. One
+T / D, the delay price ``hedge_delay_price`` and the gaps ``hedge_gaps`` over its episodes (its last
+episode's row, which sums them), each also as a share of its regret summed over them, and the best
+candidate), settings.json. One
 chunk per instance; an interrupted run resumes; ``--workers=2`` computes the chunks on a local Dask
 cluster of two processes (harness/parallel.py), with the same files.
 """
