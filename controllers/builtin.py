@@ -407,7 +407,9 @@ class Hedge(ByKind):
         k = np.array([int(self.candidates[i][len("fixed-"):]) for i in fixed], float)
         share = weights[:, fixed].sum(axis=1)
         with np.errstate(invalid="ignore"):
-            extra["hedge_mean_horizon"] = float(np.nanmean((weights[:, fixed] @ k) / share)) if fixed else np.nan
+            # NaN where no step weighs a fixed horizon (every weight on the online rules)
+            extra["hedge_mean_horizon"] = (float(np.nanmean((weights[:, fixed] @ k) / share)) if fixed and (share > 0).any()
+                                           else np.nan)
         if self.price is not None:
             extra["hedge_seconds_per_step"] = float(np.mean(weights @ (self.price / _price(self.context))))
         if self.paths is not None and fixed:
