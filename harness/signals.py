@@ -11,9 +11,9 @@ program (its ``__main__``), never in a process that imports one (a test, a Dask 
 import os
 import signal
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]  # the repository, whose scripts run as __main__
+# the repository, whose scripts run as __main__ (os.path, not pathlib: the handlers are installed as early as can be)
+ROOT = os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
 
 
 def _stop(signum, frame):
@@ -28,5 +28,5 @@ def install():
     signal.signal(signal.SIGTERM, _stop)
 
 
-if Path(getattr(sys.modules.get("__main__"), "__file__", None) or "/").resolve().parent == ROOT:
+if os.path.dirname(os.path.realpath(getattr(sys.modules.get("__main__"), "__file__", None) or "/")) == ROOT:
     install()
