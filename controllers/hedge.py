@@ -214,6 +214,51 @@ def learn(state, C, logC, loss, played, scratch):
 
 
 @njit(cache=True, error_model="numpy")
+def _add_disturbance(v, G, w, t, first, D):
+    """``w_{t-1}``, now known: its term ``G_{t-1-s} w_{t-1}`` of every pending step s in [first, t) into ``v [D, m]``
+    (slot s % D)."""
+    m, n = G.shape[1], G.shape[2]
+    for s in range(first, t):
+        for a in range(m):
+            acc = 0.0
+            for b in range(n):
+                acc += G[t - 1 - s, a, b] * w[t - 1, b]
+            v[s % D, a] += acc
+
+
+@njit(cache=True, error_model="numpy")
+def _step_losses(f_s, v_s, S, prices, e, loss):
+    """One step's losses ``(f_{s,i} + v_s)' S (f_{s,i} + v_s) + prices_i`` into ``loss [C]`` (+inf: not finite);
+    ``f_s [C, m]``, ``e [m]`` scratch."""
+    C, m = f_s.shape
+    for i in range(C):
+        for a in range(m):
+            e[a] = f_s[i, a] + v_s[a]
+        q = 0.0
+        for a in range(m):
+            for b in range(m):
+                q += e[a] * S[a, b] * e[b]
+        loss[i] = q + prices[i] if np.isfinite(q) else np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def _plant_losses(f, w, G, S, prices, D, out):
+    """Every step's learned losses into ``out [T, C]``, in the arithmetic of :func:`_plant` (the same bits)."""
+    T, C, m = f.shape
+    v = np.zeros((D, m))
+    e = np.empty(m)
+    revealed = 0
+    for t in range(T + 1):
+        if t > 0:
+            _add_disturbance(v, G, w, t, max(revealed, t - D), D)
+        last = t - D if t < T else T - 1
+        while revealed <= last:
+            _step_losses(f[revealed], v[revealed % D], S, prices, e, out[revealed])
+            v[revealed % D] = 0.0
+            revealed += 1
+
+
+@njit(cache=True, error_model="numpy")
 def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
     """Hedge on a time-invariant plant (module docstring), one episode; ``state [C + STATE]`` carried from the
     episodes before.
@@ -223,7 +268,6 @@ def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
     candidates' feedforwards) and ``chosen [len(times), C]`` (the weights at ``times``).
     """
     T, C, m = f.shape
-    n = w.shape[1]
     logC = np.log(C)
     ring = D + 1  # the weights of the last D + 1 decisions
     P = np.zeros((ring, C))
@@ -235,24 +279,12 @@ def _plant(f, w, G, S, prices, D, state, f_h, times, chosen):
     revealed = 0  # steps < revealed are revealed
 
     for t in range(T + 1):  # t = T: the episode's end, every pending step revealed
-        if t > 0:  # w_{t-1} is known: its term of every pending step
-            for s in range(max(revealed, t - D), t):
-                for a in range(m):
-                    acc = 0.0
-                    for b in range(n):
-                        acc += G[t - 1 - s, a, b] * w[t - 1, b]
-                    v[s % D, a] += acc
+        if t > 0:
+            _add_disturbance(v, G, w, t, max(revealed, t - D), D)
         last = t - D if t < T else T - 1  # reveal every step s <= last
         while revealed <= last:
             s = revealed
-            for i in range(C):
-                for a in range(m):
-                    e[a] = f[s, i, a] + v[s % D, a]
-                q = 0.0
-                for a in range(m):
-                    for b in range(m):
-                        q += e[a] * S[a, b] * e[b]
-                loss[i] = q + prices[i] if np.isfinite(q) else np.inf
+            _step_losses(f[s], v[s % D], S, prices, e, loss)
             learn(state, C, logC, loss, P[s % ring], scratch)
             v[s % D] = 0.0
             revealed += 1
@@ -360,6 +392,18 @@ def opt_feedforward(episode, D):
         truncated[:-D] -= v[D:] @ np.linalg.matrix_power(p.F, D)
     gain = np.linalg.solve(p.S, p.B.T).T
     return -v @ gain, -truncated @ gain
+
+
+def plant_losses(episode, f, D, prices=None):
+    """``[T, C]``: the learned losses of the candidates' feedforwards ``f [C, T, m]`` on a plant episode (OPT's
+    feedforward truncated to D lookaheads, ``prices [C]`` added), the same bits as :func:`hedge_plant` learns."""
+    p = episode.plant
+    C, T, _ = f.shape
+    out = np.empty((T, C))
+    prices = np.zeros(C) if prices is None else np.asarray(prices, float)
+    _plant_losses(np.ascontiguousarray(f.transpose(1, 0, 2)), np.ascontiguousarray(episode.w), p.gains(D), p.S, prices,
+                  D, out)
+    return out
 
 
 def hedge_plant(episode, f, state, prices=None):

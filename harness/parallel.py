@@ -30,9 +30,14 @@ Worker processes run one BLAS/OpenMP thread each (WORKER_ENV), so N workers use 
 """
 
 import logging
+import multiprocessing
+import multiprocessing.spawn
 import os
+import shlex
+import shutil
 import signal
 import sys
+import tempfile
 import uuid
 from pathlib import Path
 
@@ -75,6 +80,15 @@ def dask_setup(worker):
     ignore it, and this process, which saves the chunks, ends the run and closes the cluster.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def worker_interpreter():
+    """A script in a new temporary folder that runs this interpreter with SIGINT ignored: the local workers' (their
+    processes are spawned through it), so that a Ctrl-C as they start, still importing, prints nothing."""
+    path = Path(tempfile.mkdtemp(prefix="sweep-workers-")) / "python"
+    path.write_text(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(sys.executable)} \"$@\"\n")
+    path.chmod(0o755)
+    return path
 
 
 def probe(check, s):
@@ -160,6 +174,7 @@ class Cluster:
         self.client = None
         self.code = None  # the remote.Code sent to the workers of a SCHEDULER; None on a local cluster
         self._local = None
+        self._interpreter = None  # the local workers' interpreter (worker_interpreter), removed as the cluster closes
 
     def run(self, sweep, compute, chunks, solves=None, desc="chunks", slow=True, bar=None):
         """Compute every pending chunk of ``sweep`` and save it as it arrives.
@@ -229,12 +244,17 @@ class Cluster:
         # closes on Ctrl-C, a worker restarted), and the error with a traceback that a worker logs when its
         # heartbeat finds the scheduler closed first on Ctrl-C or SIGTERM. The run says what happened: a
         # chunk's exception reaches this process as the task's result, a lost chunk is computed again.
-        # Ctrl-C is held back while the cluster starts: the thread that spawns the workers, and so the workers, keep
-        # it blocked for good (a terminal signals every process of the command, and a worker still importing would
-        # print its traceback), and this process takes it once the cluster is whole, which then closes cleanly.
+        # A terminal's Ctrl-C signals every process of the command, and a worker still importing would print its
+        # traceback: the workers start through an interpreter that ignores SIGINT from its first instruction
+        # (:func:`worker_interpreter`; an ignored SIGINT stays ignored across exec, and Python then installs no
+        # KeyboardInterrupt), and this process holds Ctrl-C back while the cluster starts and takes it once the
+        # cluster is whole, which then closes cleanly.
         # The scheduler's HTTP server (no dashboard) listens on a free loopback port, not on 8787, which another
         # cluster of the machine may hold.
         held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        self._interpreter = worker_interpreter()
+        spawning = multiprocessing.spawn.get_executable()
+        multiprocessing.set_executable(str(self._interpreter))
         try:
             with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES}):  # deaths of a chunk's workers
                 self._local = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -242,6 +262,7 @@ class Cluster:
                                            env=WORKER_ENV, preload=["harness.parallel"], silence_logs=logging.CRITICAL)
             self.client = Client(self._local)
         finally:
+            multiprocessing.set_executable(spawning)
             signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
     def close(self):
@@ -255,6 +276,9 @@ class Cluster:
             if self._local is not None:
                 self._local.close()
                 self._local = None
+            if self._interpreter is not None:
+                shutil.rmtree(self._interpreter.parent, ignore_errors=True)
+                self._interpreter = None
         finally:
             for number, handler in previous.items():
                 signal.signal(number, handler)
