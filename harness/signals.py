@@ -8,24 +8,24 @@ anywhere loses nothing that was saved. The handlers are installed only in a scri
 program (its ``__main__``), never in a process that imports one (a test, a Dask worker).
 """
 
+import _signal  # the C module: ``signal`` imports enum and functools, a window in which an interrupt is a traceback
 import os
-import signal
 import sys
 
 # the repository, whose scripts run as __main__ (os.path, not pathlib: the handlers are installed as early as can be)
 ROOT = os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
+NAMES = {_signal.SIGINT: "SIGINT", _signal.SIGTERM: "SIGTERM"}
 
 
 def _stop(signum, frame):
-    name = signal.Signals(signum).name
-    os.write(2, f"\ninterrupted ({name}): nothing is half-written; rerun the same command\n".encode())
+    os.write(2, f"\ninterrupted ({NAMES[signum]}): nothing is half-written; rerun the same command\n".encode())
     os._exit(130)
 
 
 def install():
     """From now on SIGINT and SIGTERM end the process with one line (status 130)."""
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    _signal.signal(_signal.SIGINT, _stop)
+    _signal.signal(_signal.SIGTERM, _stop)
 
 
 if os.path.dirname(os.path.realpath(getattr(sys.modules.get("__main__"), "__file__", None) or "/")) == ROOT:
