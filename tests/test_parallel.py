@@ -121,7 +121,9 @@ def test_an_interrupted_parallel_sweep_closes_its_cluster_and_resumes(reference,
     stop(process)
     _, stderr = process.communicate(timeout=TIMEOUT)
     assert process.returncode == 130 and "rerun the same command to resume" in stderr
-    assert stderr.rstrip().splitlines()[-1].startswith("interrupted: 1 of 6 chunks"), stderr  # one line, nothing after
+    # one line, nothing after, and true: the chunks saved by then (the first, or two that end together)
+    saved = len([p for p in (tmp_path / "chunks").glob("*.json") if p.name != "sweep.json"])
+    assert 1 <= saved < 6 and stderr.rstrip().splitlines()[-1].startswith(f"interrupted: {saved} of 6 chunks"), stderr
     assert "Traceback" not in stderr and "WARNING" not in stderr and "Warning" not in stderr, stderr
     _, alive = psutil.wait_procs(workers, timeout=60)
     assert alive == [] and not (tmp_path / "sweep.lock").exists() and not (tmp_path / "results.csv").exists()
