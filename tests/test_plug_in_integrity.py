@@ -83,15 +83,21 @@ def test_a_predictor_that_writes_into_the_truth_is_refused_in_one_line_naming_it
     assert "writes into the data it is handed, which are read-only" in err
 
 
-class _Plant:
-    """A controller of the time-invariant plant that plays MPC of its longest horizon, then ``corrupt``s."""
+class _Corrupting:
+    """A controller of one kind of system (``KIND``, ``WHERE``) that plays its longest horizon, then ``corrupt``s."""
 
     @classmethod
     def refuse(cls, name, context):
-        return None if context.kind == "plant" else "runs on a time-invariant plant only"
+        return None if context.kind == cls.KIND else f"runs on {cls.WHERE} only"
 
     def __init__(self, name, context):
         self.K = max(context.horizons)
+
+
+class _Plant(_Corrupting):
+    """On the time-invariant plant: MPC of its longest horizon."""
+
+    KIND, WHERE = "plant", "a time-invariant plant"
 
     def run(self, episode, played):
         x, u, f, _ = episode.fixed_run(self.K)
@@ -132,15 +138,10 @@ def test_a_controller_that_writes_into_its_episode_is_refused_naming_it(name):
         chunk(s)
 
 
-class _Windows:
-    """A controller of a time-varying system that plays the longest fixed horizon, then ``corrupt``s."""
+class _Windows(_Corrupting):
+    """On a time-varying system: the longest fixed horizon."""
 
-    @classmethod
-    def refuse(cls, name, context):
-        return None if context.kind == "windows" else "runs on a time-varying system only"
-
-    def __init__(self, name, context):
-        self.K = max(context.horizons)
+    KIND, WHERE = "windows", "a time-varying system"
 
     def run(self, episode, played):
         x, u = episode.runs[self.K]
